@@ -219,7 +219,12 @@ def _global_attributes(scene: Scene, digest: str, kind: str) -> dict:
     }
 
 
-def _build_simulation(scene: Scene, inputs: Inputs, model, work: Path, digest: str):
+def build_simulation(scene: Scene, inputs: Inputs, model, work: Path, digest: str):
+    """The simulation of ``model`` with the product writers of ``scene`` in ``work``.
+
+    Returns (simulation, fields writer, particles writer, other writers). Ensemble
+    members build their runs through it too, so a member and a single forecast write
+    the same products the same way."""
     dt = scene.numerics.dt_dynamics
     start = _datetime64(scene.start)
     every_output = time_interval(scene.output.interval_hours, dt)
@@ -289,7 +294,7 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
         if checkpoint is None and work.exists():
             shutil.rmtree(work)
         work.mkdir(parents=True, exist_ok=True)
-        simulation, fields, particles, streams = _build_simulation(scene, inputs, model, work, digest)
+        simulation, fields, particles, streams = build_simulation(scene, inputs, model, work, digest)
         resumed = None
         if checkpoint is not None:
             simulation.restore(checkpoint.iteration, checkpoint.arrays, checkpoint.bookkeeping)

@@ -105,7 +105,7 @@ def run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) -> 
 
 
 def _run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) -> MemberResult:
-    from forecast.pipeline import _build_simulation, seed
+    from forecast.pipeline import build_simulation, seed
     from forecast.simulation import build_model, warning_summary
 
     started = wallclock.perf_counter()
@@ -115,7 +115,7 @@ def _run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) ->
     model = build_model(member_scene, member_inputs, state)
     work = Path(tempfile.mkdtemp(prefix=f"icedrift-member-{perturbation.member:04d}-"))
     try:
-        simulation, _, _, _ = _build_simulation(member_scene, member_inputs, model, work, digest)
+        simulation, _, _, _ = build_simulation(member_scene, member_inputs, model, work, digest)
         try:
             simulation.run()
         finally:
