@@ -206,13 +206,13 @@ def test_caches_in_memory_and_on_disk(tmp_path):
     assert coast.land_raster(box, projection, cell_m=500.0, cache_dir=tmp_path) is first
     files = list(tmp_path.glob("land_*.npz"))
     assert len(files) == 1
-    coast._MEMORY_CACHE.clear()
+    coast.cache._MEMORY_CACHE.clear()
     again = coast.land_raster(box, projection, cell_m=500.0, cache_dir=tmp_path)
     assert again is not first and np.array_equal(again.land, first.land)
     # the disk cache keeps distances as float32: 1e-7 relative of a few tens of km
     np.testing.assert_allclose(again.distance, first.distance, rtol=1e-6)
     # a damaged cache file is rebuilt, not trusted
-    coast._MEMORY_CACHE.clear()
+    coast.cache._MEMORY_CACHE.clear()
     files[0].write_bytes(b"not an npz")
     rebuilt = coast.land_raster(box, projection, cell_m=500.0, cache_dir=tmp_path)
     assert np.array_equal(rebuilt.land, first.land)
@@ -233,10 +233,10 @@ def test_geometry_is_cached_in_memory_and_on_disk(tmp_path, monkeypatch):
     assert coast.land_geometry(box) is first
     files = list(tmp_path.glob("land_geometry-*.wkb"))
     assert len(files) == 1
-    coast._MEMORY_CACHE.clear()
+    coast.cache._MEMORY_CACHE.clear()
     again = coast.land_geometry(box)
     assert again is not first and shapely.equals_exact(again, first, tolerance=0.0)
-    coast._MEMORY_CACHE.clear()
+    coast.cache._MEMORY_CACHE.clear()
     files[0].write_bytes(b"damaged")
     assert shapely.equals_exact(coast.land_geometry(box), first, tolerance=0.0)
 
@@ -246,8 +246,8 @@ def test_geometry_is_cached_in_memory_and_on_disk(tmp_path, monkeypatch):
 def test_long_ring_clipping_equals_the_whole_polygon_clip(box):
     """Eurasia is clipped from its clamped line work (no 1.16-million-vertex GEOS
     polygon); the result must be the GEOS clip of the whole polygon."""
-    fast = coast._gshhs_land(box)
-    reference = coast._gshhs_land(box, long_ring=10**9)
+    fast = coast.gshhs._gshhs_land(box)
+    reference = coast.gshhs._gshhs_land(box, long_ring=10**9)
     assert fast.is_valid
     # both are exact polygon algebra on the same vertices: only rounding differs
     assert shapely.symmetric_difference(fast, reference).area <= 1e-9 * max(reference.area, 1.0)
