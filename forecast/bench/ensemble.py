@@ -6,8 +6,9 @@
   runs one member before the clock starts (imports and numba cache loading are a
   per-process cost, not a per-member one). Speed-up is against one worker.
 - ``ensemble-reproducibility``: a 20-member ensemble of the seed case run twice with
-  the same seed on an embedded LocalCluster of 2 process workers (quick: 1 h; full:
-  the whole 96 h), and whether every product is identical.
+  the same seed and once with another, each on an embedded LocalCluster of 2 process
+  workers (quick: 1 h; full: the whole 96 h): whether every product is identical with
+  the same seed (apart from run facts: times, hosts, pids) and different with another.
 """
 from __future__ import annotations
 
@@ -94,36 +95,104 @@ def _fields(path: Path) -> dict[str, np.ndarray]:
                 if var.dimensions == ("time", "lat", "lon")}
 
 
+#: keys of ensemble.json that record when, where and how fast a run went, not what it computed
+RUN_FACTS = {"wall_s", "host", "pid", "timings", "cluster", "software"}
+
+
+def _record(path: Path) -> dict:
+    """ensemble.json without the run facts (RUN_FACTS), for comparison."""
+    def strip(value):
+        if isinstance(value, dict):
+            return {k: strip(v) for k, v in value.items() if k not in RUN_FACTS}
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        return value
+
+    return strip(json.loads(path.read_text()))
+
+
+def _source_fingerprint() -> str:
+    """sha256 over the Python sources of forecast/ and solver/ as this process sees them:
+    equal before and after both runs means the members ran the same code."""
+    import hashlib
+
+    import forecast
+    import solver
+
+    digest = hashlib.sha256()
+    for package in (forecast, solver):
+        root = Path(package.__file__).resolve().parent
+        for file in sorted(root.rglob("*.py")):
+            digest.update(str(file.relative_to(root.parent)).encode() + b"\0" + file.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def compare_products(first: Path, second: Path) -> dict:
+    """Whether two ensemble runs' products are identical: every ensemble_fields.nc
+    variable on (time, lat, lon) value for value (NaN equal to NaN), its global
+    attributes apart from history, ensemble_report.json as a whole and ensemble.json
+    apart from the run facts; plus the largest absolute field difference."""
+    import netCDF4
+
+    a, b = _fields(first / "ensemble_fields.nc"), _fields(second / "ensemble_fields.nc")
+    largest = {n: float(np.nanmax(np.abs(a[n].astype(float) - b[n].astype(float)), initial=0.0)) for n in a}
+    attrs = []
+    for run in (first, second):
+        with netCDF4.Dataset(run / "ensemble_fields.nc") as nc:
+            attrs.append({k: str(nc.getncattr(k)) for k in nc.ncattrs() if k not in ("history", "date_created")})
+    return {
+        "fields_identical": a.keys() == b.keys() and all(np.array_equal(a[n], b[n], equal_nan=True) for n in a),
+        "fields_largest_difference": max(largest.values(), default=0.0),
+        "attributes_identical": attrs[0] == attrs[1],
+        "report_identical": (json.loads((first / "ensemble_report.json").read_text())
+                             == json.loads((second / "ensemble_report.json").read_text())),
+        "record_identical": _record(first / "ensemble.json") == _record(second / "ensemble.json"),
+    }
+
+
 @benchmark("ensemble-reproducibility")
 def ensemble_reproducibility(quick: bool) -> dict:
+    """The 20-member seed-case ensemble (quick: 1 h; full: the whole 96 h) run twice with
+    seed 2026 and once with seed 2027, each on its own embedded LocalCluster of 2 process
+    workers: the first two must give identical products, the third different ones."""
     from forecast.ensemble import load_ensemble_scene, run_ensemble
 
-    sets = ["ensemble.members=20", "ensemble.seed=2026"] + (["duration_hours=1"] if quick else [])
-    scene, settings = load_ensemble_scene(SAMPLE, sets)
+    common = ["ensemble.members=20"] + (["duration_hours=1"] if quick else [])
+    scene, settings = load_ensemble_scene(SAMPLE, common + ["ensemble.seed=2026"])
+    _, other = load_ensemble_scene(SAMPLE, common + ["ensemble.seed=2027"])
     out: dict = {"members": settings.members, "duration_hours": scene.duration_hours, "workers": 2,
-                 "load_average_start": os.getloadavg()[0]}
+                 "load_average_start": os.getloadavg()[0], "source_before": _source_fingerprint()}
+    cpu_start = os.times()
     with tempfile.TemporaryDirectory() as folder:
-        runs = []
-        for label in ("first", "second"):
+        runs = {}
+        for label, run_settings in (("first", settings), ("second", settings), ("other_seed", other)):
             target = Path(folder) / label
-            result = run_ensemble(scene, settings, target, workers=2)
-            runs.append(target)
+            result = run_ensemble(scene, run_settings, target, workers=2)
+            runs[label] = target
             out[f"{label}_total_s"] = round(result.timings["total_s"], 1)
             out[f"{label}_members_s"] = round(result.timings["members_s"], 1)
-            out[f"{label}_member_wall_s_median"] = round(float(np.median([m["wall_s"] for m in
-                                                                          result.record["members"]])), 1)
-        first, second = (_fields(r / "ensemble_fields.nc") for r in runs)
-        out["fields_identical"] = all(np.array_equal(first[n], second[n], equal_nan=True) for n in first)
-        reports = [json.loads((r / "ensemble_report.json").read_text()) for r in runs]
-        out["report_identical"] = reports[0] == reports[1]
-        for platform in reports[0]["platforms"]:
+            walls = [m["wall_s"] for m in result.record["members"]]
+            out[f"{label}_member_wall_s_median_max"] = [round(float(np.median(walls)), 1), round(max(walls), 1)]
+            out[f"{label}_particles_min_max"] = [min(m["particles"] for m in result.record["members"]),
+                                                 max(m["particles"] for m in result.record["members"])]
+            out[f"{label}_load_average_end"] = os.getloadavg()[0]
+        out["same_seed"] = compare_products(runs["first"], runs["second"])
+        out["other_seed"] = compare_products(runs["first"], runs["other_seed"])
+        report = json.loads((runs["first"] / "ensemble_report.json").read_text())
+        for platform in report["platforms"]:
             out[f"{platform['name']}_probability_of_arrival"] = platform["probability_of_arrival"]
             out[f"{platform['name']}_max_thickness_m_q05_q50_q95"] = [round(platform["max_thickness_m"][k], 3)
                                                                      for k in ("q0.05", "q0.5", "q0.95")]
             out[f"{platform['name']}_load_mn_q05_q50_q95"] = [round(platform["load_mn"][k], 3)
                                                              for k in ("q0.05", "q0.5", "q0.95")]
-        final = first["ice_probability"][-1]
-        out["final_cells_probability_above_0.5"] = int(np.count_nonzero(final > 0.5))
+        first = _fields(runs["first"] / "ensemble_fields.nc")
+        out["final_cells_probability_above_0.5"] = int(np.count_nonzero(first["ice_probability"][-1] > 0.5))
         out["final_max_siconc_spread"] = round(float(np.nanmax(first["siconc_spread"][-1])), 3)
+    cpu = os.times()
+    out["client_cpu_s"] = round(cpu.user + cpu.system - cpu_start.user - cpu_start.system, 1)
+    out["workers_cpu_s"] = round(cpu.children_user + cpu.children_system
+                                 - cpu_start.children_user - cpu_start.children_system, 1)
+    out["source_after"] = _source_fingerprint()
+    out["same_code_throughout"] = out["source_before"] == out["source_after"]
     out["load_average_end"] = os.getloadavg()[0]
     return out

@@ -110,7 +110,7 @@ def _run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) ->
 
     started = wallclock.perf_counter()
     member_scene = perturb_scene(scene, perturbation)
-    member_inputs = perturbed_inputs(inputs, perturbation)
+    member_inputs = perturbed_inputs(inputs, perturbation, member_scene.ice.min_concentration)
     state, _ = seed(member_scene, member_inputs)
     model = build_model(member_scene, member_inputs, state)
     work = Path(tempfile.mkdtemp(prefix=f"icedrift-member-{perturbation.member:04d}-"))

@@ -18,7 +18,12 @@ and time over a member's run (one draw per member and quantity):
   An ocean product carries no phase: only its amplitude is perturbed.
 - initial thickness: ``h' = f h``, ``f = exp(sigma_h z_5 - sigma_h^2/2)``; also applied to
   ``ice.default_thickness_m``.
-- initial concentration: ``A' = clip(A + sigma_A z_6, 0, 1)`` on cells with A > 0.
+- initial concentration: an offset ``delta = sigma_A z_6``. By default it keeps every
+  cell on its side of the seeding threshold ``m = ice.min_concentration``:
+  ``A' = clip(A + delta, m, 1)`` where ``A >= m``, ``A' = A`` below it (a member seeds
+  the control's ice, no more and no less; the edge moves with the translation below).
+  With ``concentration_crosses_threshold``: ``A' = clip(A + delta, 0, 1)`` on every cell
+  with A > 0 (thin ice may be seeded, which can multiply a member's particle count).
 - ice-edge position: the initial ice fields are translated by
   ``(dx, dy) = sigma_e (z_7, z_8)`` metres in the scene's local projection:
   ``A'(x) = A(x - d)``, by bilinear interpolation in grid-index space (the grid's metric
@@ -63,13 +68,15 @@ class MemberPerturbation:
     edge_shift_y_m: float = 0.0
     air_drag_factor: float = 1.0
     water_drag_factor: float = 1.0
+    concentration_crosses_threshold: bool = False
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     @property
     def is_control(self) -> bool:
-        return self == MemberPerturbation(self.member)
+        return self == MemberPerturbation(self.member,
+                                          concentration_crosses_threshold=self.concentration_crosses_threshold)
 
 
 def _lognormal(sigma: float, z: float) -> float:
@@ -84,9 +91,9 @@ def member_stream(seed: int, member: int) -> np.random.Generator:
 
 def draw_member(settings, member: int) -> MemberPerturbation:
     """The perturbation of ``member`` under ``settings`` (forecast.ensemble.settings.EnsembleSettings)."""
-    if settings.control and member == 0:
-        return MemberPerturbation(0)
     sig = settings.perturbations
+    if settings.control and member == 0:
+        return MemberPerturbation(0, concentration_crosses_threshold=sig.concentration_crosses_threshold)
     z = np.clip(member_stream(settings.seed, member).standard_normal(10), -settings.truncation, settings.truncation)
     return MemberPerturbation(
         member=member,
@@ -100,6 +107,7 @@ def draw_member(settings, member: int) -> MemberPerturbation:
         edge_shift_y_m=float(sig.ice_edge_shift_m * z[7]),
         air_drag_factor=_lognormal(sig.air_drag, z[8]),
         water_drag_factor=_lognormal(sig.water_drag, z[9]),
+        concentration_crosses_threshold=sig.concentration_crosses_threshold,
     )
 
 
@@ -260,16 +268,28 @@ def translate_field(values, x2d, y2d, dx: float, dy: float):
     return out
 
 
-def perturbed_ice_grid(grid, projection, p: MemberPerturbation):
+def offset_concentration(concentration, offset: float, min_concentration: float, crosses: bool):
+    """The concentration offset of the module docstring on an array (NaN kept):
+    ``clip(A + offset, m, 1)`` where ``A >= m`` and A unchanged below m, or, when
+    ``crosses``, ``clip(A + offset, 0, 1)`` where ``A > 0``."""
+    concentration = np.asarray(concentration, float)
+    if crosses:
+        return np.where(concentration > 0.0, np.clip(concentration + offset, 0.0, 1.0), concentration)
+    seeded = concentration >= min_concentration
+    return np.where(seeded, np.clip(concentration + offset, min_concentration, 1.0), concentration)
+
+
+def perturbed_ice_grid(grid, projection, p: MemberPerturbation, min_concentration: float):
     """The member's initial ice grid (forecast.readers.IceGrid): translated, thickness
-    scaled, concentration offset on ice cells; land (invalid) cells unchanged."""
+    scaled, concentration offset (:func:`offset_concentration`, ``min_concentration``
+    the scene's ice.min_concentration); land (invalid) cells unchanged."""
     x2d, y2d = projection.forward(grid.lon2d, grid.lat2d)
     shift = (p.edge_shift_x_m, p.edge_shift_y_m)
     concentration = np.where(grid.valid, grid.concentration, np.nan)
     concentration = translate_field(concentration, x2d, y2d, *shift)
     concentration = np.where(np.isfinite(concentration), concentration, 0.0)
-    ice = concentration > 0.0
-    concentration = np.where(ice, np.clip(concentration + p.concentration_offset, 0.0, 1.0), concentration)
+    concentration = offset_concentration(concentration, p.concentration_offset, min_concentration,
+                                         p.concentration_crosses_threshold)
     concentration = np.where(grid.valid, concentration, np.nan)
     moved = {}
     for name in ("thickness", "u_ice", "v_ice"):
@@ -286,11 +306,12 @@ def perturbed_ice_grid(grid, projection, p: MemberPerturbation):
                    v_ice=moved["v_ice"], source=source)
 
 
-def perturbed_inputs(inputs, p: MemberPerturbation):
+def perturbed_inputs(inputs, p: MemberPerturbation, min_concentration: float):
     """The member's forecast.pipeline.Inputs: perturbed ice grid and environment, the rest
-    shared; the control member gets ``inputs`` itself."""
+    shared; the control member gets ``inputs`` itself. ``min_concentration``: the
+    scene's ice.min_concentration (the seeding threshold)."""
     if p.is_control:
         return inputs
     return replace(inputs, environment=perturbed_environment(inputs.environment, p),
-                   ice_grid=perturbed_ice_grid(inputs.ice_grid, inputs.projection, p),
+                   ice_grid=perturbed_ice_grid(inputs.ice_grid, inputs.projection, p, min_concentration),
                    provenance=dict(inputs.provenance))

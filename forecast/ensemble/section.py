@@ -37,8 +37,14 @@ class Perturbations(_Section):
     thickness: float = Field(
         0.2, ge=0.0, le=1.0, description="sigma of ln(initial thickness factor), 1 (mean-preserving lognormal).")
     concentration: float = Field(
-        0.05, ge=0.0, le=0.5, description="sigma of the additive initial concentration offset, 1 (ice cells only, "
-                                          "clipped to 0..1).")
+        0.05, ge=0.0, le=0.5, description="sigma of the additive initial concentration offset, 1 (seeded ice "
+                                          "cells only unless concentration_crosses_threshold; clipped).")
+    concentration_crosses_threshold: bool = Field(
+        False,
+        description="Let the concentration offset move cells across ice.min_concentration (thin ice below it "
+                    "seeded, or pack ice above it removed). Default false: cells below the threshold keep their "
+                    "value and cells at or above it stay in [min_concentration, 1], so every member seeds the "
+                    "control's ice and the ice-edge uncertainty is ice_edge_shift_m's (docs/ensemble.md).")
     ice_edge_shift_m: float = Field(
         2000.0, ge=0.0, le=50000.0,
         description="sigma of each component of the translation of the initial ice field, m (about one "

@@ -1,4 +1,6 @@
 """Member perturbations: reproducible draws, documented forms, exact transformations."""
+import functools
+
 import numpy as np
 import pytest
 
@@ -118,19 +120,49 @@ def test_perturbed_ice_grid_offsets_ice_cells_and_keeps_land():
     thickness = np.where(concentration > 0, 0.3, np.nan)
     grid = IceGrid(lon, lat, concentration, thickness, None, None, valid, np.ones(lon.shape), None, "test")
     p = MemberPerturbation(1, thickness_factor=1.5, concentration_offset=0.1)
-    member = perturbed_ice_grid(grid, projection, p)
+    member = perturbed_ice_grid(grid, projection, p, 0.15)
     assert np.array_equal(np.isnan(member.concentration), ~valid)
     ice = concentration > 0
     assert member.concentration[ice] == pytest.approx(0.7, abs=1e-12)
     assert np.all(member.concentration[valid & ~ice] == 0.0)     # open water gains no ice
     assert member.thickness[ice] == pytest.approx(0.45, abs=1e-12)
-    moved = perturbed_ice_grid(grid, projection, MemberPerturbation(2, edge_shift_x_m=-5000.0))
+    moved = perturbed_ice_grid(grid, projection, MemberPerturbation(2, edge_shift_x_m=-5000.0), 0.15)
     # the edge moves 5 km west: ~3 cells of 0.02 deg (1.69 km at 40.5 N)
     edge_before = np.argmax(concentration[10] > 0.3)
     edge_after = np.argmax(moved.concentration[10] > 0.3)
     assert edge_before - edge_after == 3
     assert np.all(np.isfinite(moved.thickness[moved.concentration > 0]))
-    assert perturbed_ice_grid(grid, projection, MemberPerturbation(0)).source == "test"
+    assert perturbed_ice_grid(grid, projection, MemberPerturbation(0), 0.15).source == "test"
+
+
+def test_concentration_offset_keeps_cells_on_their_side_of_the_seeding_threshold():
+    from forecast.ensemble.perturbations import offset_concentration
+
+    # thin ice below m = 0.15, ice just above it, pack ice, open water, land (NaN)
+    a = np.array([0.10, 0.20, 0.90, 0.0, np.nan])
+    same = functools.partial(np.testing.assert_allclose, atol=1e-12)  # 1e-12: rounding of A + offset
+    up = offset_concentration(a, 0.1, 0.15, crosses=False)
+    same(up, [0.10, 0.30, 1.0, 0.0, np.nan])
+    down = offset_concentration(a, -0.2, 0.15, crosses=False)
+    same(down, [0.10, 0.15, 0.70, 0.0, np.nan])
+    # the seeded set (A >= m) is the control's whatever the offset
+    for offset in np.linspace(-0.5, 0.5, 21):
+        out = offset_concentration(a, offset, 0.15, crosses=False)
+        assert np.array_equal(out >= 0.15, a >= 0.15)
+    # crossing allowed: thin ice is lifted over the threshold, weak ice removed
+    same(offset_concentration(a, 0.1, 0.15, crosses=True), [0.20, 0.30, 1.0, 0.0, np.nan])
+    same(offset_concentration(a, -0.2, 0.15, crosses=True), [0.0, 0.0, 0.70, 0.0, np.nan])
+
+
+def test_draws_carry_the_threshold_rule_and_the_control_stays_the_control():
+    from forecast.ensemble.perturbations import draw_members
+    from forecast.ensemble.section import EnsembleSettings
+
+    crossing = EnsembleSettings(members=3, perturbations={"concentration_crosses_threshold": True})
+    draws = draw_members(crossing)
+    assert all(p.concentration_crosses_threshold for p in draws)
+    assert draws[0].is_control and not draws[1].is_control
+    assert not any(p.concentration_crosses_threshold for p in draw_members(EnsembleSettings(members=3)))
 
 
 def test_perturbed_settings_outside_the_scene_bounds_are_refused():

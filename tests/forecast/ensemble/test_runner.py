@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
+from forecast.bench.ensemble import compare_products
 from forecast.ensemble import SCHEDULER_ENV, load_ensemble_scene, run_ensemble
 from forecast.ensemble.cli import run_ensemble_cli
 from forecast.ensemble.runner import WORKER_ENV, ensemble_client, resolve_scheduler
@@ -73,9 +74,15 @@ def test_same_seed_same_products(cluster, reference_run, tmp_path, monkeypatch):
     text = console.export_text()
     assert "P(ice arrives)" in text and "JZ20-2" in text and cluster[0].scheduler_address in text
     assert _same_products(first, tmp_path / "again")
+    same = compare_products(first, tmp_path / "again")   # the reproducibility benchmark's comparison
+    assert same["fields_largest_difference"] == 0.0 and all(same[k] for k in (
+        "fields_identical", "attributes_identical", "report_identical", "record_identical"))
     other = settings.model_copy(update={"seed": 43})
     run_ensemble(scene, other, tmp_path / "other")
     assert not _same_products(first, tmp_path / "other")   # the comparison can fail
+    differs = compare_products(first, tmp_path / "other")
+    assert not differs["fields_identical"] and differs["fields_largest_difference"] > 0.0
+    assert not differs["report_identical"] and not differs["record_identical"]
 
 
 def test_products_are_consistent(reference_run):
@@ -235,7 +242,9 @@ def test_member_refusal_is_returned_not_raised(preloaded):
     from forecast.ensemble.perturbations import MemberPerturbation
 
     scene, inputs = preloaded
-    failure = run_member(inputs, scene, "digest", MemberPerturbation(5, concentration_offset=-1.0))
+    # an offset of -1 across the threshold removes every cell's ice: the seeding refuses the member
+    failure = run_member(inputs, scene, "digest",
+                         MemberPerturbation(5, concentration_offset=-1.0, concentration_crosses_threshold=True))
     assert isinstance(failure, MemberFailure) and failure.member == 5
     assert "concentration" in failure.message
 
