@@ -22,9 +22,23 @@ nodal part drifts by at most 1.2e-5 rad an hour (K2, u = -17.7 deg sin N), so th
 interpolation error is of order 1e-10.
 
 Using complex constants ``Z_c = A_c exp(-i g_c)``, (1) is ``Re(sum_c f_c Z_c exp(i(V_c+u_c)))``,
-which is what ``pyTMD.predict.time_series`` evaluates; the constants are summed on the
-harmonic grid and the result interpolated to particles (the sum is linear, so this
-equals interpolating the complex constants first).
+which is what ``pyTMD.predict.time_series`` evaluates.
+
+Where the currents are evaluated: at the particles (:meth:`HarmonicCurrents.at_points`).
+The real and imaginary parts of every ``Z_c`` are interpolated bilinearly to the points
+(4 fields per constituent, one sampling call), then (1) and (2) are summed there:
+
+    U_k = sum_c [Re(R_c) Re(Z_c,k) - Im(R_c) Im(Z_c,k)]
+    dU_k/dt = sum_c omega_c [-Im(R_c) Re(Z_c,k) - Re(R_c) Im(Z_c,k)]
+
+Bilinear interpolation and the constituent sum are both linear, so this equals summing
+on the whole harmonic grid first and interpolating the two velocity and two rate fields
+(:meth:`HarmonicCurrents.on_grid_at_points`) to rounding. The point path costs
+``O(n_points x n_constituents)`` a call, the grid path ``O(n_grid x n_constituents)``
+plus ``O(n_points)``; :meth:`HarmonicCurrents.sample` takes the point path when there
+are no more points than grid cells (the seed case: 49 particles on 37 x 49 cells) and
+the grid path otherwise (the Bohai scene: 54,701 particles on 51 x 61 cells), where the
+grid sum is shared by every particle (docs/bench/pipeline.md measures both).
 """
 from __future__ import annotations
 
@@ -91,6 +105,8 @@ class HarmonicCurrents:
     northward: np.ndarray
     omega: np.ndarray = field(init=False)
     _references: dict = field(init=False, default_factory=dict, repr=False)
+    _stack: np.ndarray | None = field(init=False, default=None, repr=False)
+    _grid_cache: tuple = field(init=False, default=(None, None), repr=False)
 
     def __post_init__(self):
         self.omega = angular_speeds(self.constituents)
@@ -137,6 +153,53 @@ class HarmonicCurrents:
             results.append((rate_rotor[:, None, None] * constants).real.sum(axis=0))
         u_east, dudt, v_north, dvdt = results
         return u_east, v_north, dudt, dvdt
+
+    def real_stack(self) -> np.ndarray:
+        """(4 nconstituent, ny, nx) float64: Re and Im of the eastward constants, then of
+        the northward ones (constituent order), contiguous for the sampling kernels."""
+        if self._stack is None:
+            self._stack = np.ascontiguousarray(np.concatenate(
+                [self.eastward.real, self.eastward.imag, self.northward.real, self.northward.imag]), dtype=np.float64)
+        return self._stack
+
+    def at_points(self, time, geometry, lon, lat):
+        """Eastward and northward current (m/s) and their rates (m/s2) at points (lon, lat
+        in degrees, any shape) at one time: the constants interpolated by
+        ``geometry.sample`` (forecast.readers.geometry.GridGeometry), then (1) and (2)
+        summed per point (module docstring). Returns (u_east, v_north, du/dt, dv/dt)."""
+        shape = np.shape(lon)
+        stack = self.real_stack()
+        sampled, _ = geometry.sample(stack, stack, 0.0, 0.0, lon, lat, False)
+        nc = len(self.constituents)
+        rotor = self._rotor(time)
+        cos_part, sin_part = rotor.real[:, None], rotor.imag[:, None]
+        rate_cos, rate_sin = (self.omega * rotor.imag)[:, None], (self.omega * rotor.real)[:, None]
+        out = []
+        for offset in (0, 2 * nc):
+            real, imag = sampled[offset:offset + nc], sampled[offset + nc:offset + 2 * nc]
+            out.append((cos_part * real - sin_part * imag).sum(axis=0).reshape(shape))
+            out.append((-rate_cos * real - rate_sin * imag).sum(axis=0).reshape(shape))
+        u_east, dudt, v_north, dvdt = out
+        return u_east, v_north, dudt, dvdt
+
+    def on_grid_at_points(self, time, geometry, lon, lat):
+        """As :meth:`at_points`, by summing (1) and (2) on the whole grid (cached for the
+        last time) and interpolating the four resulting fields to the points."""
+        key = np.datetime64(np.atleast_1d(time)[0], "ns")
+        if self._grid_cache[0] != key:
+            u, v, dudt, dvdt = self.currents(key)
+            self._grid_cache = (key, np.ascontiguousarray(np.stack([u, v, dudt, dvdt])))
+        fields = self._grid_cache[1]
+        shape = np.shape(lon)
+        sampled, _ = geometry.sample(fields, fields, 0.0, 0.0, lon, lat, False)
+        return tuple(sampled[k].reshape(shape) for k in range(4))
+
+    def sample(self, time, geometry, lon, lat):
+        """(u_east, v_north, du/dt, dv/dt) at points by the cheaper path: at the points
+        when there are no more of them than grid cells, else on the grid (module docstring)."""
+        if np.size(lon) <= self.eastward[0].size:
+            return self.at_points(time, geometry, lon, lat)
+        return self.on_grid_at_points(time, geometry, lon, lat)
 
     def amplitudes(self) -> dict[str, float]:
         """Largest amplitude (m/s) of either component for each constituent."""

@@ -103,8 +103,6 @@ class TidalReader(Reader):
             note += f"; dropped below {min_amplitude} m/s: {','.join(self.dropped)}"
         self.provenance = {EAST: note.replace("harmonic", "u harmonic", 1),
                            NORTH: note.replace("harmonic", "v harmonic", 1)}
-        self._cached_time = None
-        self._cached = None
 
     def _fill(self, constants: np.ndarray) -> np.ndarray:
         """Nearest-valid fill of land (NaN) cells, per constituent."""
@@ -126,27 +124,14 @@ class TidalReader(Reader):
         lon, lat = self.geometry.lon2d, self.geometry.lat2d
         return Coverage(float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max()), None, None)
 
-    def _grids(self, time):
-        t = np.datetime64(time, "ns")
-        if self._cached_time != t:
-            u, v, dudt, dvdt = self.harmonics.currents(t)
-            self._cached = (np.ascontiguousarray(np.stack([u, v])), np.ascontiguousarray(np.stack([dudt, dvdt])))
-            self._cached_time = t
-        return self._cached
-
     def get_with_rates(self, names, time, lon, lat, want_rates=True):
         names = tuple(names)
         unknown = [n for n in names if n not in (EAST, NORTH)]
         if unknown:
             raise InputError(self.path, f"has no {unknown}; tides serve {[EAST, NORTH]}")
-        velocity, rate = self._grids(time)
-        shape = np.shape(lon)
-        values, _ = self.geometry.sample(velocity, velocity, 0.0, 0.0, lon, lat, False)
-        out = {EAST: values[0].reshape(shape), NORTH: values[1].reshape(shape)}
-        rates = {}
-        if want_rates:
-            rate_values, _ = self.geometry.sample(rate, rate, 0.0, 0.0, lon, lat, False)
-            rates = {EAST: rate_values[0].reshape(shape), NORTH: rate_values[1].reshape(shape)}
+        u, v, dudt, dvdt = self.harmonics.sample(np.datetime64(time, "ns"), self.geometry, lon, lat)
+        out = {EAST: u, NORTH: v}
+        rates = {EAST: dudt, NORTH: dvdt}
         return {n: out[n] for n in names}, {n: rates[n] for n in names} if want_rates else {}
 
     def get(self, names, time, lon, lat):

@@ -140,3 +140,50 @@ def test_between_whole_hours_matches_pytmd():
         expected = np.sum(f[0] * np.cos(greenwich[0] + u[0] - np.radians(phases[:, 0, 0])))
         # interpolating the slow nodal part over an hour errs by ~1e-10 per constituent
         np.testing.assert_allclose(harmonics.currents(t)[0][0, 0], expected, atol=1e-8)
+
+
+def test_points_equal_the_grid_sum_interpolated(tmp_path):
+    """Constants varying randomly from cell to cell (so interpolation matters); points
+    inside, on a node, beyond the edge (clamped) and at a non-finite position; the seed
+    case's real tides file too."""
+    from pathlib import Path
+
+    rng = np.random.default_rng(11)
+    lon = np.arange(120.0, 123.01, 0.1)
+    lat = np.arange(39.0, 41.51, 0.1)
+    shape = (lat.size, lon.size)
+    path = write_tides(tmp_path / "t.nc", lon=lon, lat=lat,
+                       u_amp=[rng.uniform(0.0, 0.8, shape) for _ in range(4)],
+                       u_phase=[rng.uniform(0, 360, shape) for _ in range(4)],
+                       v_amp=[rng.uniform(0.0, 0.8, shape) for _ in range(4)],
+                       v_phase=[rng.uniform(0, 360, shape) for _ in range(4)])
+    seed_tides = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "tides.nc"
+    readers = [open_reader(path, "tides", bbox=BOX), open_reader(seed_tides, "tides", bbox=(120.9, 39.9, 122.5, 41.0))]
+    px = np.concatenate([rng.uniform(120.9, 122.5, 300), [121.0, 119.0, 124.0, np.nan]])
+    py = np.concatenate([rng.uniform(39.9, 41.0, 300), [40.0, 40.5, 42.0, 40.0]])
+    for reader in readers:
+        harmonics, geometry = reader.harmonics, reader.geometry
+        for time in ("1999-02-08T06:00:00", "1999-02-09T17:31:10", "1999-02-11T23:59:30"):
+            t = np.datetime64(time, "ns")
+            points = harmonics.at_points(t, geometry, px, py)
+            grid = harmonics.on_grid_at_points(t, geometry, px, py)
+            for ours, theirs in zip(points, grid):
+                np.testing.assert_array_equal(np.isnan(ours), np.isnan(theirs))
+                assert np.nanmax(np.abs(theirs)) > 0.0
+                # the same linear operations in another order: rounding only (1e-16
+                # relative per operation, a few dozen operations per value)
+                np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-13 * np.nanmax(np.abs(theirs)))
+
+
+def test_sample_takes_the_cheaper_path(tmp_path, monkeypatch):
+    """Points when there are no more of them than grid cells, the grid sum otherwise."""
+    reader = open_reader(write_tides(tmp_path / "t.nc"), "tides", bbox=BOX)
+    harmonics = reader.harmonics
+    cells = harmonics.eastward[0].size
+    called = []
+    monkeypatch.setattr(type(harmonics), "at_points", lambda self, *a: called.append("points") or (0, 0, 0, 0))
+    monkeypatch.setattr(type(harmonics), "on_grid_at_points", lambda self, *a: called.append("grid") or (0, 0, 0, 0))
+    t = np.datetime64("1999-02-09T00:00:00", "ns")
+    for n in (1, cells, cells + 1):
+        reader.get_with_rates([EAST, NORTH], t, np.full(n, 121.0), np.full(n, 40.0))
+    assert called == ["points", "points", "grid"]
