@@ -24,6 +24,8 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
 STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 ACTIVE = ("queued", "running")
 TERMINAL = ("succeeded", "failed", "cancelled")
+#: an ensemble member: waiting to be sent, on the cluster, computing on a worker, finished, refused or failed
+MEMBER_STATUSES = ("queued", "submitted", "running", "done", "failed")
 
 
 def utcnow() -> dt.datetime:
@@ -77,6 +79,22 @@ class Job(Base):
     worker_host: Mapped[str | None] = mapped_column(String(256), nullable=True)
     worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
     heartbeat: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+
+
+class EnsembleMember(Base):
+    """One member of an ensemble forecast (a job whose scene has an ``[ensemble]`` table):
+    its state in the run of the job's current attempt. A table of its own, so that a
+    store created before ensembles gains it with ``create_all`` (no column migration)."""
+
+    __tablename__ = "ensemble_members"
+
+    job_id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    member: Mapped[int] = mapped_column(Integer, primary_key=True)
+    status: Mapped[str] = mapped_column(String(16), default="queued")  # MEMBER_STATUSES
+    wall_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    host: Mapped[str | None] = mapped_column(String(256), nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    updated: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class Schedule(Base):

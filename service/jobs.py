@@ -15,6 +15,7 @@ from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import sessionmaker
 
+from service import members
 from service.db import ACTIVE, TERMINAL, Job, utcnow
 
 
@@ -233,5 +234,6 @@ def expired(sf: sessionmaker, older_than_days: float) -> list[str]:
         jobs = list(s.scalars(select(Job).where(Job.status.in_(TERMINAL), Job.finished < cutoff)))
         for job in jobs:
             s.delete(job)
+        members.forget(s, [job.id for job in jobs])
         s.commit()
         return [job.id for job in jobs]

@@ -6,6 +6,10 @@ left ``running``), kills a worker that does not stop within the grace period or 
 past the timeout, and applies the retry policy when a worker dies. On start it
 recovers the jobs a crash left ``running``; while it runs it also takes over jobs
 whose heartbeat has expired (a replica that died).
+
+An ensemble forecast's worker process is a dask client: its members run on the
+service's long-lived ensemble cluster (service.cluster), started the first time an
+ensemble is claimed, or on ICEDRIFT_DASK_SCHEDULER.
 """
 from __future__ import annotations
 
@@ -24,7 +28,9 @@ from pathlib import Path
 import psutil
 
 from service import jobs, logs
+from service.cluster import ClusterError, EnsembleCluster
 from service.db import Job
+from service.scenes import is_ensemble
 
 log = logging.getLogger("icedrift.queue")
 
@@ -56,6 +62,7 @@ class WorkerPool:
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_lease_check = 0.0
+        self.cluster = EnsembleCluster(settings)
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -80,6 +87,7 @@ class WorkerPool:
             if jobs.requeue_on_shutdown(self.sf, run.job_id, run.attempt):
                 log.info("run re-queued at shutdown", extra={"forecast_id": run.job_id})
         self.running.clear()
+        self.cluster.close()
 
     def wake(self) -> None:
         """Look at the queue now instead of at the next poll."""
@@ -128,11 +136,21 @@ class WorkerPool:
         # A retry runs in the same folder: the pipeline clears earlier products and
         # resumes from the crashed attempt's latest checkpoint when there is one.
         run_dir.mkdir(parents=True, exist_ok=True)
+        scheduler = None
+        if is_ensemble(claim.scene):
+            try:
+                scheduler = self.cluster.address()
+            except ClusterError as exc:
+                jobs.finish(self.sf, claim.job_id, claim.attempt, "failed", error=str(exc))
+                self.metrics.run_failures.labels("crash").inc()
+                log.error("ensemble cluster not started: %s", exc, extra={"forecast_id": claim.job_id})
+                return
         config = {
             "job_id": claim.job_id, "attempt": claim.attempt, "run_dir": str(run_dir),
             "data_dir": str(self.settings.data_dir), "database_url": self.settings.database_url,
             "heartbeat_s": self.settings.heartbeat_s, "log_level": self.settings.log_level,
             "parent_pid": os.getpid(), "secrets": logs.secrets(), "nice": self.settings.worker_nice,
+            "dask_scheduler": scheduler,
         }
         env = {k: v for k, v in os.environ.items() if k not in ("ICEDRIFT_API_TOKEN", "ICEDRIFT_DATABASE_URL")}
         process = subprocess.Popen([sys.executable, "-m", "service.worker"], stdin=subprocess.PIPE,

@@ -1,17 +1,24 @@
 """Scenes received over HTTP: validation, path confinement and size limits.
 
+A scene with an ``[ensemble]`` table is an ensemble forecast (forecast.ensemble): the
+table is validated with the scene, its reference file is confined like the inputs, its
+member count has a limit, and it is part of the deduplication digest.
+
 Input paths resolve under ``ICEDRIFT_DATA_DIR`` (relative paths against it); the
 resolved path follows symlinks and ``..``, so neither can lead out of it. Size
 limits stop a request from exhausting the machine before any file is read.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
 
 from forecast.errors import SceneError
-from forecast.scene import Scene, canonical_json, input_paths, scene_digest, scene_from_mapping
+from forecast.scene import Scene, canonical_json, file_digest, input_paths, scene_digest, scene_from_mapping
+
+ENSEMBLE = "ensemble"   # the scene table that makes a submission an ensemble (docs/ensemble.md)
 
 EARTH_RADIUS_M = 6_371_000.0  # mean radius; the estimates below need only a few per cent
 
@@ -107,20 +114,63 @@ def check_limits(scene: Scene, settings) -> None:
             raise LimitExceeded(key, what, value, name, limit)
 
 
-def build_scene(mapping: dict, data_dir: Path) -> Scene:
-    """Validate ``mapping`` with paths under ``data_dir`` and confine them there."""
-    scene = scene_from_mapping(mapping, Path(data_dir))
+def is_ensemble(mapping) -> bool:
+    """Whether a (stored or submitted) scene mapping has an ``[ensemble]`` table."""
+    return isinstance(mapping, dict) and ENSEMBLE in mapping
+
+
+def build_ensemble(mapping: dict, data_dir: Path):
+    """Validate a scene mapping, ``[ensemble]`` table included when there is one, with
+    paths under ``data_dir`` and confined there. Returns (scene, ensemble settings or None)."""
+    if is_ensemble(mapping):
+        from forecast.ensemble.settings import ensemble_from_mapping
+
+        scene, ensemble = ensemble_from_mapping(mapping, Path(data_dir))
+    else:
+        scene, ensemble = scene_from_mapping(mapping, Path(data_dir)), None
     confine(scene, data_dir)
-    return scene
+    if ensemble is not None and ensemble.reference is not None:
+        if not Path(ensemble.reference).resolve().is_relative_to(Path(data_dir).resolve()):
+            raise PathEscape(f"{ENSEMBLE}.reference", ensemble.reference)
+    return scene, ensemble
+
+
+def build_scene(mapping: dict, data_dir: Path) -> Scene:
+    """Validate ``mapping`` (its ``[ensemble]`` table too) with paths under ``data_dir``
+    and confine them there; returns the deterministic scene."""
+    return build_ensemble(mapping, data_dir)[0]
+
+
+def check_ensemble_limits(ensemble, settings) -> None:
+    """Raise LimitExceeded when the member count is above ICEDRIFT_MAX_ENSEMBLE_MEMBERS."""
+    if ensemble.members > settings.max_ensemble_members:
+        raise LimitExceeded(f"{ENSEMBLE}.members", "the member count", float(ensemble.members),
+                            "ICEDRIFT_MAX_ENSEMBLE_MEMBERS", settings.max_ensemble_members)
+
+
+def ensemble_digest(scene: Scene, ensemble) -> str:
+    """sha256 over the scene's digest (canonical JSON and input contents), the resolved
+    ``[ensemble]`` table and the reference file's content: two submissions deduplicate
+    only when they would compute the same products."""
+    digest = hashlib.sha256(scene_digest(scene).encode())
+    digest.update(b"\nensemble=" + ensemble.model_dump_json().encode())
+    if ensemble.reference is not None:
+        digest.update(f"\nreference={file_digest(Path(ensemble.reference))}".encode())
+    return digest.hexdigest()
 
 
 def accept(mapping: dict, settings) -> tuple[Scene, dict, str]:
     """Everything a submission goes through: validation, confinement, limits, then the
-    digest (which reads the input files). Returns (scene, canonical mapping, digest)."""
-    scene = build_scene(mapping, settings.data_dir)
+    digest (which reads the input files). Returns (scene, canonical mapping, digest);
+    an ensemble scene's canonical mapping keeps its resolved ``ensemble`` table."""
+    scene, ensemble = build_ensemble(mapping, settings.data_dir)
     check_limits(scene, settings)
-    digest = scene_digest(scene)
-    return scene, json.loads(canonical_json(scene)), digest
+    canonical = json.loads(canonical_json(scene))
+    if ensemble is None:
+        return scene, canonical, scene_digest(scene)
+    check_ensemble_limits(ensemble, settings)
+    canonical[ENSEMBLE] = json.loads(ensemble.model_dump_json())
+    return scene, canonical, ensemble_digest(scene, ensemble)
 
 
 def public_message(message: str, data_dir: Path) -> str:

@@ -20,6 +20,33 @@ class ForecastCreated(ForecastBase):
     links: dict[str, str] = Field(description="URLs of the status and of each product.")
 
 
+MemberStatus = Literal["queued", "submitted", "running", "done", "failed"]
+
+
+class MemberPublic(BaseModel):
+    """One ensemble member's state."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    member: int = Field(description="Member number (0 is the control when the ensemble has one).")
+    status: MemberStatus = Field(description="queued (not yet sent), submitted (on the cluster, waiting), "
+                                             "running (computing on a worker), done or failed.")
+    wall_s: float | None = Field(None, description="The member's run time on its worker, s (when done).")
+    host: str | None = Field(None, description="The machine that ran it (when done).")
+    error: str | None = Field(None, description="Why it failed.")
+
+
+class EnsembleProgress(BaseModel):
+    """Per-member progress of an ensemble forecast."""
+
+    members: int = Field(description="Member count of the ensemble.")
+    done: int = Field(description="Members finished.")
+    running: int = Field(description="Members computing on a worker now.")
+    failed: int = Field(description="Members that failed (one failure stops the ensemble).")
+    states: list[MemberPublic] = Field(description="Every member's state, in member order (empty before the "
+                                                   "run starts).")
+
+
 class ForecastPublic(ForecastBase):
     """The status of one forecast."""
 
@@ -34,6 +61,8 @@ class ForecastPublic(ForecastBase):
     name: str = Field(description="The scene's name.")
     schedule: str | None = Field(None, description="The schedule that submitted it; null when requested directly.")
     attempts: int = Field(description="Worker processes started for it (more than one after a crash).")
+    ensemble: EnsembleProgress | None = Field(None, description="Per-member progress of an ensemble forecast; "
+                                                                "null for a deterministic one.")
     links: dict[str, str]
 
 

@@ -41,6 +41,11 @@ class Settings(BaseSettings):
     max_steps: int = Field(100_000, ge=1, description="Most dynamics steps (duration / numerics.dt_dynamics).")
     max_output_times: int = Field(2_000, ge=1, description="Most product times (duration / output.interval_hours + 1).")
     max_platforms: int = Field(100, ge=0, description="Most platforms in one scene.")
+    max_ensemble_members: int = Field(100, ge=1, le=1000, description="Most members in one ensemble scene.")
+    ensemble_workers: int | None = Field(None, ge=1, le=256, description="Process workers of the service's "
+                                         "LocalCluster for ensembles (default the CPU count).")
+    dask_scheduler: str | None = Field(None, description="tcp://host:port of an existing dask scheduler that runs "
+                                       "ensemble members instead of the service's own LocalCluster.")
     max_request_bytes: int = Field(1_000_000, ge=1024, description="Largest request body accepted (413 above).")
     list_limit: int = Field(100, ge=1, le=10_000, description="Default and largest ?limit for GET /v1/forecasts.")
 
@@ -53,6 +58,15 @@ class Settings(BaseSettings):
         if level not in {"DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"}:
             raise ValueError(f"must be DEBUG, INFO, WARNING or ERROR, not {value!r}")
         return level
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _scheduler_address(cls, value: str | None) -> str | None:
+        if not value:
+            return None
+        if not value.startswith(("tcp://", "tls://", "ucx://")) or ":" not in value.split("://", 1)[1]:
+            raise ValueError("expected a dask scheduler address such as tcp://host:8786")
+        return value
 
     @field_validator("api_token")
     @classmethod

@@ -5,6 +5,11 @@ as JSON on stdin (so the database URL never appears in the process list). A hear
 thread records progress every ``heartbeat_s`` and turns cancellation (the job left the
 ``running`` state) or the death of the service into the pipeline's ``cancel`` signal.
 
+A scene with an ``[ensemble]`` table runs as an ensemble (forecast.ensemble.run_ensemble)
+on the dask scheduler the pool gives in the configuration (``dask_scheduler``); each
+member's state goes to the job store as it changes (service.members), and cancellation
+cancels the members on the cluster.
+
 Exit status 0 means the outcome is in the database; anything else is a crash, which
 the pool handles with its retry policy.
 """
@@ -20,7 +25,7 @@ import threading
 from pathlib import Path
 
 from forecast.errors import Cancelled, UserError
-from service import jobs, logs
+from service import jobs, logs, members
 from service.db import init_db, make_engine
 
 log = logging.getLogger("icedrift.worker")
@@ -82,9 +87,45 @@ def _prepare_map_page(run_dir: Path, scene, extra: dict) -> None:
         log.warning("map page data not prepared", exc_info=True, extra=extra)
 
 
-def run_job(config: dict) -> int:
+class MemberLog:
+    """on_member callback of forecast.ensemble.run_ensemble: each member's state into the
+    job store (service.members), fenced by the attempt."""
+
+    def __init__(self, sf, job_id: str, attempt: int):
+        self.sf, self.job_id, self.attempt = sf, job_id, attempt
+
+    def __call__(self, member: int, status: str, info: dict) -> None:
+        try:
+            members.record(self.sf, self.job_id, self.attempt, member, status, info)
+        except Exception:  # noqa: BLE001 - a transient database error must not kill the run
+            log.warning("member state not recorded", exc_info=True,
+                        extra={"forecast_id": self.job_id, "member": member})
+
+
+def _run(job, config: dict, sf, attempt: int, beat: Heartbeat):
+    """Run the job's scene: a deterministic forecast, or an ensemble on the dask
+    scheduler the pool handed over. Returns (scene, success message)."""
     from forecast.pipeline import run_forecast
-    from service.scenes import build_scene, public_message
+    from service.scenes import build_ensemble
+
+    scene, ensemble = build_ensemble(job.scene, Path(config["data_dir"]))
+    if ensemble is None:
+        result = run_forecast(scene, Path(config["run_dir"]), progress=beat.progress, cancel=beat.stop.is_set)
+        resumed = f", resumed at step {result.resumed_from_iteration}" if result.resumed_from_iteration else ""
+        return scene, f"done, {len(result.warnings)} warning(s){resumed}"
+    from forecast.ensemble.runner import run_ensemble
+
+    members.reset(sf, job.id, attempt, ensemble.members)
+    result = run_ensemble(scene, ensemble, Path(config["run_dir"]), scheduler=config.get("dask_scheduler"),
+                          progress=beat.progress, cancel=beat.stop.is_set,
+                          on_member=MemberLog(sf, job.id, attempt))
+    warned = sum(1 for m in result.record["members"] if m["warnings"])
+    return scene, (f"done, {ensemble.members} members on {result.record['cluster']['worker_processes_used']} "
+                   f"worker process(es), {warned} member(s) with warnings")
+
+
+def run_job(config: dict) -> int:
+    from service.scenes import is_ensemble, public_message
 
     job_id, attempt = config["job_id"], int(config["attempt"])
     extra = {"forecast_id": job_id, "attempt": attempt}
@@ -95,8 +136,7 @@ def run_job(config: dict) -> int:
     beat.start()
     log.info("run started", extra=extra)
     try:
-        scene = build_scene(job.scene, Path(config["data_dir"]))
-        result = run_forecast(scene, Path(config["run_dir"]), progress=beat.progress, cancel=beat.stop.is_set)
+        scene, done_message = _run(job, config, sf, attempt, beat)
     except Cancelled:
         beat.done.set()
         if beat.parent_gone:
@@ -114,10 +154,10 @@ def run_job(config: dict) -> int:
         jobs.finish(sf, job_id, attempt, "failed", error=f"internal error: {type(exc).__name__}: {exc}")
         log.exception("run failed with an internal error", extra={**extra, "status": "failed"})
         return 0
-    _prepare_map_page(Path(config["run_dir"]), scene, extra)
+    if not is_ensemble(job.scene):   # an ensemble has no fields.nc of its own to map
+        _prepare_map_page(Path(config["run_dir"]), scene, extra)
     beat.done.set()
-    resumed = f", resumed at step {result.resumed_from_iteration}" if result.resumed_from_iteration else ""
-    jobs.finish(sf, job_id, attempt, "succeeded", message=f"done, {len(result.warnings)} warning(s){resumed}")
+    jobs.finish(sf, job_id, attempt, "succeeded", message=done_message)
     log.info("run succeeded", extra={**extra, "status": "succeeded"})
     return 0
 

@@ -17,7 +17,8 @@ _EXPORTS = {
     "EnsembleSettings": "section", "Perturbations": "section",
     "load_ensemble_scene": "settings", "ensemble_from_mapping": "settings",
     "MemberPerturbation": "perturbations", "draw_member": "perturbations", "draw_members": "perturbations",
-    "run_ensemble": "runner", "EnsembleResult": "runner", "PRODUCTS": "runner", "SCHEDULER_ENV": "runner",
+    "run_ensemble": "runner", "EnsembleResult": "runner", "PRODUCTS": "runner", "PRODUCT_TYPES": "runner",
+    "SCHEDULER_ENV": "runner",
     "spatial_probability_score": "sps", "ice_probability": "sps",
 }
 

@@ -42,7 +42,10 @@ from forecast.ensemble.shared import preload, shared_bytes
 from forecast.errors import Cancelled, SceneError, UserError
 
 SCHEDULER_ENV = "ICEDRIFT_DASK_SCHEDULER"
-PRODUCTS = ("ensemble_fields.nc", "ensemble_report.json", "ensemble.json")
+#: the ensemble products (written in this order, ensemble.json last) and their media types
+PRODUCT_TYPES = {"ensemble_fields.nc": "application/x-netcdf", "ensemble_report.json": "application/json",
+                 "ensemble.json": "application/json"}
+PRODUCTS = tuple(PRODUCT_TYPES)
 WORK_DIR = ".ensemble-work"
 #: environment of the embedded cluster's worker processes: one member per core, so the
 #: numba and BLAS thread pools are one thread each (and results do not depend on them)
@@ -163,6 +166,18 @@ def _clean(value):
     return value
 
 
+def _report_running(client, members_by_key: dict, seen: set, on_member) -> None:
+    """on_member(m, "running", {"worker": address}) for each member the scheduler has
+    started on a worker since the last call (``Client.processing``: one scheduler
+    request); a member that finishes between two polls may be reported done only."""
+    for worker, keys in client.processing().items():
+        for key in keys:
+            member = members_by_key.get(key)
+            if member is not None and member not in seen:
+                seen.add(member)
+                on_member(member, "running", {"worker": worker})
+
+
 def _gather(client, futures: dict, progress, cancel, on_member) -> list:
     """Results of the member futures as they complete (polling ``cancel`` every second);
     the first refused or failed member cancels the rest and raises."""
@@ -171,10 +186,14 @@ def _gather(client, futures: dict, progress, cancel, on_member) -> list:
     results = []
     total = len(futures)
     pending = set(futures)
+    members_by_key = {future.key: member for future, member in futures.items()}
+    seen_running: set[int] = set()
     while pending:
         if cancel is not None and cancel():
             client.cancel(list(futures))
             raise Cancelled(f"cancelled with {len(results)} of {total} members done")
+        if on_member is not None:
+            _report_running(client, members_by_key, seen_running, on_member)
         try:
             done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
         except TimeoutError:
@@ -185,6 +204,8 @@ def _gather(client, futures: dict, progress, cancel, on_member) -> list:
                 result = future.result()
             except Exception as exc:
                 client.cancel(list(futures))
+                if on_member is not None:
+                    on_member(member, "failed", {"error": f"{type(exc).__name__}: {exc}"})
                 raise RuntimeError(f"ensemble member {member} failed: {type(exc).__name__}: {exc}") from exc
             if isinstance(result, MemberFailure):
                 client.cancel(list(futures))
@@ -206,7 +227,9 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     """Run the ensemble of ``scene`` under ``settings`` into ``out_dir`` (module docstring).
 
     progress(fraction, message): overall progress; on_member(member, status, info): each
-    member's "submitted", then "done" (info: wall_s, host) or "failed" (info: error);
+    member's "submitted", "running" once a worker has started it (info: worker; polled
+    every second, so a member quicker than that may skip it), then "done" (info: wall_s,
+    host) or "failed" (info: error);
     cancel(): polled every second, True stops the run (Cancelled)."""
     from forecast.pipeline import ingest
     from forecast.report.runinfo import software_versions

@@ -1,4 +1,8 @@
-"""/v1/forecasts: submit, list, status, cancel, products and platform reports."""
+"""/v1/forecasts: submit, list, status, cancel, products and platform reports.
+
+A scene with an ``[ensemble]`` table is an ensemble forecast: the same endpoints, with
+per-member progress under ``ensemble`` in the status and the ensemble products
+(forecast.ensemble.runner.PRODUCT_TYPES) as its products (docs/service.md)."""
 from __future__ import annotations
 
 import json
@@ -8,19 +12,23 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Query, Response, status
 from fastapi.responses import FileResponse, JSONResponse
 
+from forecast.ensemble.runner import PRODUCT_TYPES as ENSEMBLE_PRODUCTS
 from forecast.products import FIGURES, PRODUCTS
 from forecast.scene import Scene
-from service import jobs
+from service import jobs, members
 from service.db import Job
 from service.deps import PoolDep, SessionDep, SettingsDep
-from service.scenes import accept
-from service.schemas import ForecastCreated, ForecastList, ForecastPublic, ForecastStatus
+from service.scenes import ENSEMBLE, accept, is_ensemble
+from service.schemas import (EnsembleProgress, ForecastCreated, ForecastList, ForecastPublic, ForecastStatus,
+                             MemberPublic)
 
 router = APIRouter(prefix="/forecasts", tags=["forecasts"])
 log = logging.getLogger("icedrift.api")
 
 #: products up to this size are answered from memory; larger ones are streamed from the file
 SMALL_PRODUCT_BYTES = 1 << 20
+#: media types of every product, deterministic and ensemble
+MEDIA_TYPES = sorted(set(PRODUCTS.values()) | set(ENSEMBLE_PRODUCTS.values()))
 
 
 def scene_schemas() -> dict[str, dict]:
@@ -33,18 +41,41 @@ def scene_schemas() -> dict[str, dict]:
 
 def links(job: Job) -> dict[str, str]:
     """URLs of the status and of each product the scene asked for (all of them when the
-    stored scene does not say, as for a schedule firing that failed before validation)."""
+    stored scene does not say, as for a schedule firing that failed before validation);
+    an ensemble forecast's products are the ensemble products."""
     base = f"/v1/forecasts/{job.id}"
+    if is_ensemble(job.scene):
+        return {"self": base, **{product: f"{base}/{product}" for product in ENSEMBLE_PRODUCTS}}
     output = job.scene.get("output") if isinstance(job.scene, dict) else None
     wanted = output.get("products") if isinstance(output, dict) else None
     names = [p for p in PRODUCTS if wanted is None or p in wanted or (p in FIGURES and "report.html" in wanted)]
     return {"self": base, **{product: f"{base}/{product}" for product in names}}
 
 
-def public(job: Job) -> ForecastPublic:
+def ensemble_progress(job: Job, rows: list | None) -> EnsembleProgress | None:
+    """The per-member progress of an ensemble job (None for a deterministic one)."""
+    if not is_ensemble(job.scene):
+        return None
+    table = job.scene.get(ENSEMBLE)
+    rows = rows or []
+    count = table.get("members") if isinstance(table, dict) and isinstance(table.get("members"), int) else len(rows)
+    states = [MemberPublic.model_validate(row) for row in rows]
+    return EnsembleProgress(members=count, done=sum(m.status == "done" for m in states),
+                            running=sum(m.status == "running" for m in states),
+                            failed=sum(m.status == "failed" for m in states), states=states)
+
+
+def public(job: Job, member_rows: list | None = None) -> ForecastPublic:
+    """The status object of ``job``; ``member_rows``: its service.db.EnsembleMember rows."""
     return ForecastPublic(id=job.id, status=job.status, progress=job.progress, error=job.error,
                           message=job.message, created=job.created, started=job.started, finished=job.finished,
-                          name=job.scene_name, schedule=job.schedule, attempts=job.attempts, links=links(job))
+                          name=job.scene_name, schedule=job.schedule, attempts=job.attempts,
+                          ensemble=ensemble_progress(job, member_rows), links=links(job))
+
+
+def public_with_members(sf, job: Job) -> ForecastPublic:
+    rows = members.of_jobs(sf, [job.id]).get(job.id) if is_ensemble(job.scene) else None
+    return public(job, rows)
 
 
 def _job(sf, forecast_id: str) -> Job:
@@ -83,12 +114,14 @@ def list_forecasts(sf: SessionDep, settings: SettingsDep,
                    limit: Annotated[int | None, Query(ge=1, le=10_000)] = None) -> ForecastList:
     """The forecasts, newest first."""
     found = jobs.list_jobs(sf, schedule, status_, min(limit or settings.list_limit, settings.list_limit))
-    return ForecastList(data=[public(j) for j in found], count=len(found))
+    rows = members.of_jobs(sf, [j.id for j in found if is_ensemble(j.scene)])
+    return ForecastList(data=[public(j, rows.get(j.id)) for j in found], count=len(found))
 
 
 @router.get("/{forecast_id}", response_model=ForecastPublic, responses={404: {"description": "No such forecast."}})
 def get_forecast(forecast_id: str, sf: SessionDep) -> ForecastPublic:
-    return public(_job(sf, forecast_id))
+    """The status; an ensemble forecast's has each member's state under ``ensemble``."""
+    return public_with_members(sf, _job(sf, forecast_id))
 
 
 @router.delete("/{forecast_id}", response_model=ForecastPublic,
@@ -104,16 +137,17 @@ def cancel_forecast(forecast_id: str, sf: SessionDep, pool: PoolDep) -> Forecast
         raise HTTPException(409, detail=str(exc)) from None
     log.info("forecast cancelled", extra={"forecast_id": job.id, "status": job.status, "event": "cancel"})
     pool.wake()
-    return public(job)
+    return public_with_members(sf, job)
 
 
 @router.get("/{forecast_id}/platforms/{name}", responses={404: {"description": "No such forecast, report or platform."}})
 def get_platform(forecast_id: str, name: str, sf: SessionDep, pool: PoolDep) -> dict:
-    """One platform's entry of report.json."""
+    """One platform's entry of report.json (of ensemble_report.json for an ensemble)."""
     job = _job(sf, forecast_id)
-    report_path = pool.run_dir(job.id) / "report.json"
+    report_name = "ensemble_report.json" if is_ensemble(job.scene) else "report.json"
+    report_path = pool.run_dir(job.id) / report_name
     if not report_path.is_file():
-        raise HTTPException(404, detail=f"forecast '{job.id}' has no report.json yet (status {job.status})")
+        raise HTTPException(404, detail=f"forecast '{job.id}' has no {report_name} yet (status {job.status})")
     report = json.loads(report_path.read_text())
     platforms = report.get("platforms", [])
     entries = platforms.values() if isinstance(platforms, dict) else platforms
@@ -127,20 +161,23 @@ def get_platform(forecast_id: str, name: str, sf: SessionDep, pool: PoolDep) -> 
 
 
 @router.get("/{forecast_id}/{product}",
-            responses={200: {"content": {t: {} for t in sorted(set(PRODUCTS.values()))},
+            responses={200: {"content": {t: {} for t in MEDIA_TYPES},
                              "description": "The product file."},
                        404: {"description": "No such forecast or product, or the product does not exist yet."}})
 def get_product(forecast_id: str, product: str, sf: SessionDep, pool: PoolDep) -> Response:
-    """A product file; 404 until the run has written it."""
+    """A product file; 404 until the run has written it. An ensemble forecast has the
+    ensemble products (ensemble_fields.nc, ensemble_report.json, ensemble.json)."""
     job = _job(sf, forecast_id)
-    if product not in PRODUCTS:
-        raise HTTPException(404, detail=f"unknown product '{product}'; known: {sorted(PRODUCTS)}")
+    known = ENSEMBLE_PRODUCTS if is_ensemble(job.scene) else PRODUCTS
+    if product not in known:
+        kind = "an ensemble" if known is ENSEMBLE_PRODUCTS else "a deterministic"
+        raise HTTPException(404, detail=f"unknown product '{product}' for {kind} forecast; known: {sorted(known)}")
     path = pool.run_dir(job.id) / product
     if not path.is_file():
         raise HTTPException(404, detail=f"product '{product}' of forecast '{job.id}' does not exist "
                                         f"(status {job.status})")
     if path.stat().st_size <= SMALL_PRODUCT_BYTES:
         # Read here, in the request's worker thread: one thread hop instead of one per file operation.
-        return Response(path.read_bytes(), media_type=PRODUCTS[product],
+        return Response(path.read_bytes(), media_type=known[product],
                         headers={"Content-Disposition": f'attachment; filename="{product}"'})
-    return FileResponse(path, media_type=PRODUCTS[product], filename=product)
+    return FileResponse(path, media_type=known[product], filename=product)
