@@ -166,11 +166,18 @@ def _clean(value):
     return value
 
 
+def _executing_keys(dask_worker) -> list[str]:
+    """Run on every worker by ``Client.run``: the keys of the tasks computing there now."""
+    return [str(ts.key) for ts in dask_worker.state.executing]
+
+
 def _report_running(client, members_by_key: dict, seen: set, on_member) -> None:
-    """on_member(m, "running", {"worker": address}) for each member the scheduler has
-    started on a worker since the last call (``Client.processing``: one scheduler
-    request); a member that finishes between two polls may be reported done only."""
-    for worker, keys in client.processing().items():
+    """on_member(m, "running", {"worker": address}) for each member that has started
+    computing on a worker since the last call (each worker is asked which tasks it is
+    executing; the scheduler's ``processing`` also counts tasks merely queued on a worker).
+    A member that finishes between two polls may be reported done only; a worker that
+    does not answer (it is dying) is skipped."""
+    for worker, keys in client.run(_executing_keys, on_error="ignore").items():
         for key in keys:
             member = members_by_key.get(key)
             if member is not None and member not in seen:

@@ -85,7 +85,7 @@ def test_ensemble_runs_and_reports_each_member(finished):
     assert running, "the status was never seen with member states while running"
     assert any(b["ensemble"]["done"] < 3 for b in running)
     statuses = {m["status"] for b in running for m in b["ensemble"]["states"]}
-    assert statuses & {"submitted", "running"}, statuses
+    assert "running" in statuses, statuses   # a member seen computing on a worker
 
 
 def test_list_shows_member_progress(server, finished):
@@ -167,7 +167,7 @@ def test_ensemble_not_a_table_refused(server):
 
 def test_cancel_a_running_ensemble(server, finished):
     client = server.client
-    answer = client.post("/v1/forecasts", json=ensemble_scene(members=4, seed=99, duration_hours=12.0))
+    answer = client.post("/v1/forecasts", json=ensemble_scene(members=4, seed=99, duration_hours=6.0))
     assert answer.status_code == 202, answer.text
     forecast_id = answer.json()["id"]
     path = f"/v1/forecasts/{forecast_id}"
@@ -184,4 +184,8 @@ def test_cancel_a_running_ensemble(server, finished):
     assert not run_dir.exists()
     body = client.get(path).json()
     assert body["status"] == "cancelled" and body["ensemble"]["done"] < 4
+    # the worker process stopped by itself (members cancelled on the cluster), not killed after the grace period
+    lines = [line for line in server.log().splitlines() if forecast_id in line]
+    assert any("run cancelled" in line for line in lines), lines[-5:]
+    assert not any("did not stop in time" in line for line in lines)
     assert client.get(f"{path}/ensemble.json").status_code == 404
