@@ -5,6 +5,8 @@
   (quick: 1 h free drift; full: 3 h viscous-plastic with thermodynamics). Every worker
   runs one member before the clock starts (imports and numba cache loading are a
   per-process cost, not a per-member one). Speed-up is against one worker.
+- ``ensemble-service``: three small ensembles in a row over HTTP on the service's
+  long-lived cluster against the same three each on a LocalCluster of its own.
 - ``ensemble-reproducibility``: a 20-member ensemble of the seed case run twice with
   the same seed and once with another, each on an embedded LocalCluster of 2 process
   workers (quick: 1 h; full: the whole 96 h): whether every product is identical with
@@ -194,5 +196,72 @@ def ensemble_reproducibility(quick: bool) -> dict:
                                  - cpu_start.children_user - cpu_start.children_system, 1)
     out["source_after"] = _source_fingerprint()
     out["same_code_throughout"] = out["source_before"] == out["source_after"]
+    out["load_average_end"] = os.getloadavg()[0]
+    return out
+
+
+def _http_scene(seed: int, sets: dict) -> dict:
+    """The seed sample's scene as JSON with its files under ``liaodong_1999/`` and a
+    3-member ``ensemble`` table."""
+    import tomllib
+
+    body = tomllib.loads(SAMPLE.read_text())
+    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
+    body["ice"]["file"] = f"liaodong_1999/{body['ice']['file']}"
+    for key, value in body["forcing"].items():
+        body["forcing"][key] = f"liaodong_1999/{value}"
+    for dotted, value in sets.items():
+        section, _, key = dotted.rpartition(".")
+        (body[section] if section else body)[key] = value
+    body["ensemble"] = {"members": 3, "seed": seed}
+    return body
+
+
+@benchmark("ensemble-service")
+def ensemble_service(quick: bool) -> dict:
+    """Three 3-member ensembles of the seed case in a row (seeds 1, 2, 3; quick: 1 h free
+    drift, full: 3 h viscous-plastic) submitted over HTTP to ``icedrift serve`` with its
+    long-lived cluster of 2 workers, submit to succeeded; then the same three through
+    run_ensemble with a LocalCluster of 2 workers started per run (what one cluster per
+    job would cost). Times are wall seconds; the CPU time of this process and its children."""
+    import shutil
+    import time
+
+    import httpx
+
+    from forecast.bench.service_server import Server, wait_for
+    from forecast.ensemble import run_ensemble
+    from forecast.ensemble.settings import ensemble_from_mapping
+
+    sets = ({"duration_hours": 1, "physics.rheology": "free-drift"} if quick else {"duration_hours": 3})
+    out: dict = {"scene": f"seed case, 3 members, {sets}", "load_average_start": os.getloadavg()[0]}
+    cpu_start = os.times()
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        shutil.copytree(SAMPLE.parent, root / "data" / "liaodong_1999")
+        server = Server(root / "state", root / "data", ICEDRIFT_ENSEMBLE_WORKERS="2").start()
+        try:
+            with httpx.Client(base_url=server.url, timeout=30.0) as client:
+                for seed in (1, 2, 3):
+                    t = time.perf_counter()
+                    created = client.post("/v1/forecasts", json=_http_scene(seed, sets)).json()
+                    wait_for(client, f"/v1/forecasts/{created['id']}", lambda b: b["status"] == "succeeded",
+                             timeout_s=900.0, interval_s=0.1)
+                    out[f"service_seed{seed}_s"] = round(time.perf_counter() - t, 2)
+                    record = client.get(f"/v1/forecasts/{created['id']}/ensemble.json").json()
+                    out[f"service_seed{seed}_members_s"] = round(record["timings"]["members_s"], 2)
+        finally:
+            server.stop()
+        out["load_average_after_service"] = os.getloadavg()[0]
+        for seed in (1, 2, 3):
+            scene, settings = ensemble_from_mapping(_http_scene(seed, sets), root / "data")
+            t = time.perf_counter()
+            result = run_ensemble(scene, settings, root / f"embedded-{seed}", workers=2)
+            out[f"per_job_cluster_seed{seed}_s"] = round(time.perf_counter() - t, 2)
+            out[f"per_job_cluster_seed{seed}_members_s"] = round(result.timings["members_s"], 2)
+    cpu = os.times()
+    out["cpu_s_self"] = round(cpu.user + cpu.system - cpu_start.user - cpu_start.system, 1)
+    out["cpu_s_children"] = round(cpu.children_user + cpu.children_system
+                                  - cpu_start.children_user - cpu_start.children_system, 1)
     out["load_average_end"] = os.getloadavg()[0]
     return out
