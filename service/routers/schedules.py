@@ -10,7 +10,7 @@ from sqlalchemy.exc import IntegrityError
 
 from service.db import Schedule, utcnow
 from service.deps import SessionDep, SettingsDep
-from service.scenes import build_scene, check_limits
+from service.scenes import build_ensemble, check_ensemble_limits, check_limits
 from service.scheduler import scene_for
 from service.schemas import ScheduleCreate, ScheduleList, SchedulePublic
 
@@ -37,8 +37,10 @@ def create_schedule(body: ScheduleCreate, sf: SessionDep, settings: SettingsDep)
     schedule = Schedule(name=body.name, cron=body.cron, scene=body.scene, start_rule=body.start_rule,
                         start_offset_hours=body.start_offset_hours, created=now)
     next_fire = croniter(body.cron, now).get_next(dt.datetime)
-    scene = build_scene(scene_for(schedule, next_fire), settings.data_dir)
+    scene, ensemble = build_ensemble(scene_for(schedule, next_fire), settings.data_dir)
     check_limits(scene, settings)
+    if ensemble is not None:
+        check_ensemble_limits(ensemble, settings)
     with sf() as s:
         s.add(schedule)
         try:

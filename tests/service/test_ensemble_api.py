@@ -189,3 +189,16 @@ def test_cancel_a_running_ensemble(server, finished):
     assert any("run cancelled" in line for line in lines), lines[-5:]
     assert not any("did not stop in time" in line for line in lines)
     assert client.get(f"{path}/ensemble.json").status_code == 404
+
+
+def test_schedules_take_ensemble_scenes(server):
+    client = server.client
+    body = ensemble_scene(members=50)
+    answer = client.post("/v1/schedules", json={"name": "ens-too-big", "cron": "0 0 1 1 *", "scene": body,
+                                                "start_rule": "scene"})
+    assert answer.status_code == 422 and "ICEDRIFT_MAX_ENSEMBLE_MEMBERS" in answer.json()["detail"]
+    answer = client.post("/v1/schedules", json={"name": "ens-yearly", "cron": "0 0 1 1 *", "scene": ensemble_scene(),
+                                                "start_rule": "scene"})
+    assert answer.status_code == 201, answer.text
+    assert answer.json()["scene"]["ensemble"]["members"] == 3
+    assert client.delete("/v1/schedules/ens-yearly").status_code in (200, 204)
