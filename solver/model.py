@@ -18,15 +18,16 @@ the step is split into equal substeps and a warning says so.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from .boundaries import Boundaries
 from .boundaries_raster import LandRaster
+from .diagnostics import StepDiagnostics, alive_picker as _alive_picker, fill_totals
 from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
+from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .momentum import explicit_acceleration
 from .neighbours import build_neighbours, spatial_order
@@ -34,33 +35,6 @@ from .params import IceParams
 from .sph import gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
 from .state import ParticleState
 from .workspace import Workspace
-
-
-def _alive_picker(alive: np.ndarray):
-    """A function returning an array's alive entries: the array itself (no masked
-    copy) when no particle is retired."""
-    if alive.all():
-        return lambda arr: arr
-    return lambda arr: arr[alive]
-
-
-@dataclass
-class StepDiagnostics:
-    """What one step did. Energies in J, mass in kg, momentum in kg m/s."""
-
-    iterations: int = 0            # pseudo-iterations of the stress solver (summed over substeps)
-    residual: float = 0.0          # m/s, rms velocity increment of the last pseudo-iteration
-    kinetic_energy: float = 0.0    # J, 0.5 sum m |V|^2 over alive particles
-    total_mass: float = 0.0        # kg, alive particles
-    momentum_x: float = 0.0        # kg m/s
-    momentum_y: float = 0.0        # kg m/s
-    cfl: float = 0.0               # max |V| dt / l over alive particles (per substep)
-    substeps: int = 1
-    retired_count: int = 0         # particles retired in this step
-    retired_mass: float = 0.0      # kg carried by them
-    limited_count: int = 0         # particles whose velocity into a coast or wall was removed
-    neighbour_count: float = 0.0   # mean neighbours per particle
-    warnings: list[str] = field(default_factory=list)
 
 
 class DynamicsModel:
@@ -83,13 +57,14 @@ class DynamicsModel:
         has moved skin l / 2; the smoothing length is then updated at rebuilds only.
     derived_interval: free drift with a skin only: the density summation and the fields
         that follow from it (mass_density, mean_thickness, concentration, the ridged
-        floe_thickness, and the smoothing length) are refreshed every this many steps,
-        at every neighbour rebuild and whenever mass or floe thickness changed outside
-        the model, and on the step before a rebuild is expected (so that the rebuild
-        uses the same smoothing length); 1, the default: every step.
+        floe_thickness, and the smoothing length) are refreshed every this many steps
+        and whenever mass or floe thickness changed outside the model or particles were
+        retired; 1, the default: every step. The neighbour lists are checked against the
+        skin, and rebuilt, only at refreshes (free drift reads them nowhere else).
         Free drift needs the density only for the ridging rule h = max(h, hbar);
         between refreshes these fields lag, so call ``refresh_derived`` before
-        reading them (outputs). The error added is in docs/bench/solver.md.
+        reading them (outputs). The error added is in docs/bench/solver.md. The
+        refresh schedule and the lists are part of ``checkpoint_arrays``.
     parallel_threshold: below this many alive particles the kernels run on one thread
         (4000): launching a parallel region per pseudo-iteration costs more than the
         work for small sets (measured in docs/bench/solver.md).
@@ -199,8 +174,11 @@ class DynamicsModel:
                     and (state.floe_thickness[idx] == c["floe_thickness"]).all())
 
     def _reuse_with_skin(self, state, force_refresh: bool = False) -> Workspace | None:
-        """Free drift with a Verlet skin: refresh positions and density on the old lists
-        (the density every ``derived_interval`` calls, or when forced or mass/floe changed)."""
+        """Free drift with a Verlet skin: move the workspace to the current positions on the
+        old lists and refresh the density there when it is due (every ``derived_interval``
+        calls, when forced, or when mass or floe thickness changed). None: the lists must
+        be rebuilt (a refresh is due and a particle has moved more than skin l / 2 since
+        they were built, or particles were retired)."""
         c = self._cache
         if self.neighbour_skin <= 0 or c is None:
             return None
@@ -210,19 +188,19 @@ class DynamicsModel:
         x = state.x[idx]
         y = state.y[idx]
         work = c["work"]
-        moved = np.max(np.hypot(x - c["x_built"], y - c["y_built"])) if idx.size else 0.0
-        if moved >= 0.5 * self.neighbour_skin * c["l_min"]:
-            return None
         mass = state.mass[idx]
         changed = not ((mass == c["mass"]).all() and (state.floe_thickness[idx] == c["floe_thickness"]).all())
         self._steps_since_refresh += 1
-        # the smoothing length at the next rebuild follows the density of the step before it:
-        # refresh when a step 1.25 times this one may trigger the rebuild
-        step_move = np.max(np.hypot(x - c["x"], y - c["y"])) if self.derived_interval > 1 and idx.size else 0.0
-        rebuild_near = moved + 1.25 * step_move >= 0.5 * self.neighbour_skin * c["l_min"]
+        refresh = force_refresh or changed or self._steps_since_refresh >= self.derived_interval
+        if refresh and idx.size:
+            # between refreshes nothing reads the lists (free drift needs no neighbours), so
+            # they are checked against the skin, and rebuilt, only when the density is due
+            moved = np.max(np.hypot(x - c["x_built"], y - c["y_built"]))
+            if moved >= 0.5 * self.neighbour_skin * c["l_min"]:
+                return None
         work.x[:] = x
         work.y[:] = y
-        if not (force_refresh or changed or rebuild_near or self._steps_since_refresh >= self.derived_interval):
+        if not refresh:
             c.update(x=x.copy(), y=y.copy())
             return work
         self._steps_since_refresh = 0
@@ -328,6 +306,74 @@ class DynamicsModel:
             work = self._prepare(state)
         self._update_smoothing_length(state, self._cache["index"], work.mass_density[:work.n_real])
 
+    def checkpoint_arrays(self) -> dict[str, np.ndarray]:
+        """What the next steps depend on besides the particle state, for checkpoints.
+
+        Only free drift with a Verlet skin keeps such memory between steps: the refresh
+        counter of ``derived_interval``, and the neighbour lists with the positions,
+        smoothing lengths and density they were last built or refreshed with. Empty
+        otherwise (every other configuration rebuilds its workspace from the state, so
+        a restored state alone continues bit-identically). Pass the dict, with the
+        restored state, to ``restore_arrays`` of a model built with the same arguments.
+        """
+        c = self._cache
+        if self.neighbour_skin <= 0 or c is None or c["index"].size == 0:
+            return {}
+        work = c["work"]
+        n = work.n_real
+        return {"steps_since_refresh": np.array([self._steps_since_refresh], np.int64),
+                "index": c["index"].copy(), "x": c["x"].copy(), "y": c["y"].copy(), "mass": c["mass"].copy(),
+                "floe_thickness": c["floe_thickness"].copy(), "x_built": c["x_built"].copy(),
+                "y_built": c["y_built"].copy(), "smoothing_length_built": work.smoothing_length[:n].copy(),
+                "mass_density": work.mass_density[:n].copy()}
+
+    def restore_arrays(self, state: ParticleState, arrays: dict[str, np.ndarray]) -> None:
+        """Continue from a checkpoint: ``state`` is the restored particle state, ``arrays``
+        what ``checkpoint_arrays`` returned. The lists are rebuilt from the positions and
+        smoothing lengths they were built with, so that they, the cell order and the
+        refresh schedule are those of the uninterrupted run (bit-identical continuation).
+        An empty dict (or lists that no longer match the alive particles) leaves the
+        model to rebuild from the state at the next step, as the uninterrupted run would.
+        Raises StateError naming a missing or malformed array."""
+        self._cache = None
+        self._steps_since_refresh = 0
+        if not arrays:
+            return
+        names = ("steps_since_refresh", "index", "x", "y", "mass", "floe_thickness", "x_built", "y_built",
+                 "smoothing_length_built", "mass_density")
+        missing = [name for name in names if name not in arrays]
+        if missing:
+            raise StateError(f"dynamics checkpoint lacks {', '.join(missing)}")
+        idx = np.asarray(arrays["index"], np.int64)
+        n = idx.size
+        bad = [name for name in names[2:] if np.shape(arrays[name]) != (n,)]
+        if bad or np.shape(arrays["steps_since_refresh"]) != (1,) or (n and not 0 <= idx.min() <= idx.max() < state.n):
+            raise StateError(f"dynamics checkpoint arrays {bad or ['index', 'steps_since_refresh']} do not match "
+                             f"its {n} listed particles of {state.n}")
+        if self.neighbour_skin <= 0 or n != state.n_alive or not state.alive[idx].all():
+            return
+        built = state.copy()
+        built.x[idx] = arrays["x_built"]
+        built.y[idx] = arrays["y_built"]
+        built.smoothing_length[idx] = arrays["smoothing_length_built"]
+        built.mass[idx] = arrays["mass"]
+        built.floe_thickness[idx] = arrays["floe_thickness"]
+        work = self._prepare(built)
+        c = self._cache
+        if not np.array_equal(c["index"], idx):
+            self._cache = None
+            return
+        # the workspace as the last step left it: positions, density and (ridged) floe
+        # thickness of the last refresh; concentration and strength are unused by free drift
+        c.update(x=np.array(arrays["x"], np.float64), y=np.array(arrays["y"], np.float64),
+                 mass=np.array(arrays["mass"], np.float64),
+                 floe_thickness=np.array(arrays["floe_thickness"], np.float64))
+        work.x[:n] = c["x"]
+        work.y[:n] = c["y"]
+        work.mass_density[:n] = arrays["mass_density"]
+        work.floe_thickness[:] = c["floe_thickness"]
+        self._steps_since_refresh = int(arrays["steps_since_refresh"][0])
+
     def strain_rates(self, state: ParticleState) -> tuple[np.ndarray, np.ndarray]:
         """Divergence e11 + e22 and maximum shear sqrt((e11 - e22)^2 + 4 e12^2) (1/s)
         from seed eq. 15 at the current positions, one value per particle (NaN where
@@ -409,6 +455,20 @@ class DynamicsModel:
         """
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        threads = numba.get_num_threads()
+        serial = state.n_alive < self.parallel_threshold and threads > 1
+        if serial:
+            numba.set_num_threads(1)
+        try:
+            return self._step(state, forcing, float(dt))
+        finally:
+            if serial:
+                numba.set_num_threads(threads)
+
+    def _step(self, state, forcing, dt: float) -> StepDiagnostics:
+        fused = fused_free_drift_step(self, state, forcing, dt)
+        if fused is not None:
+            return fused
         self._check_state(state)
         diag = StepDiagnostics()
         pick = _alive_picker(state.alive)
@@ -422,27 +482,10 @@ class DynamicsModel:
             diag.warnings.append(f"step of {dt:g} s split into {substeps} substeps: particles would "
                                  f"move {cfl:.2f} smoothing lengths (limit {self.max_cfl:g})")
         sub_dt = dt / substeps
-        threads = numba.get_num_threads()
-        serial = state.n_alive < self.parallel_threshold and threads > 1
-        if serial:
-            numba.set_num_threads(1)
-        try:
-            for _ in range(substeps):
-                self._substep(state, forcing, sub_dt, diag)
-        finally:
-            if serial:
-                numba.set_num_threads(threads)
+        for _ in range(substeps):
+            self._substep(state, forcing, sub_dt, diag)
         diag.substeps = substeps
-        pick = _alive_picker(state.alive)
-        m = pick(state.mass)
-        u = pick(state.u)
-        v = pick(state.v)
-        diag.kinetic_energy = float(0.5 * np.sum(m * (u * u + v * v)))
-        diag.total_mass = float(np.sum(m))
-        diag.momentum_x = float(np.sum(m * u))
-        diag.momentum_y = float(np.sum(m * v))
-        if m.size:
-            diag.cfl = float(np.max(np.hypot(u, v) * sub_dt / pick(state.smoothing_length)))
+        fill_totals(diag, state, sub_dt)
         return diag
 
     def _substep(self, state, forcing, dt, diag: StepDiagnostics):

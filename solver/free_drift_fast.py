@@ -1,0 +1,325 @@
+"""Fused free-drift step: the whole step of ``DynamicsModel.step`` for free drift on
+reused (Verlet-skin) neighbour lists in two numba passes over the particles.
+
+The general step gathers, checks and scatters every array with numpy around cheap
+kernels (about 15 ms of bookkeeping per step for 100,000 particles). Free drift has
+no particle interaction in its momentum balance (div sigma = 0, and A cancels in
+tau / M), so one pass per particle k (in cell order, state index i = idx[k]) can do
+all of it:
+
+  pass 1 (``free_drift_pass``), reductions over the alive particles:
+    - the state checks of ``DynamicsModel._check_state`` (finite x, y, lat, u, v,
+      mass, h, l, l0; mass, h, l0 > 0) and the forcing checks (finite winds,
+      currents, their tendencies, and the sea-surface slope for tilt "ssh"), counted;
+    - whether the cached lists still describe the state (alive, positions, mass and
+      floe thickness unchanged since the end of the previous step);
+    - the CFL number max |V^n| dt / l that decides about substeps;
+    - the forcing: f = 2 Omega sin(lat) (cached per particle while lat is unchanged),
+      tilt (from currents: dU_w/dt + f k x U_w; from the sea-surface height: -g grad xi;
+      or none), b = tilt + rho_a C_a |U_a| U_a / (rho_i h), and the current at the
+      end of the step U_w + (dt/2) dU_w/dt (``solver.momentum``);
+    - the semi-implicit update of ``solver.momentum.semi_implicit_velocity`` with
+      beta = 0, gamma = 1 and ``picard_passes`` re-evaluations of the drag speed,
+      exactly as ``solver.momentum.free_drift_update``;
+    - x^{n+1} = x^n + dt V^{n+1}, the largest displacement since the lists were
+      built (Verlet skin) and in this step, and the count outside the open boundary.
+    Nothing is written to the particle state, so the caller can still fall back to
+    the general step (or raise its error) when a count is not zero.
+  pass 2 (``free_drift_commit``): scatter x, y, u, v and zero stress into the state,
+    the cache of positions, and the smoothing length l = l0 clip((M0 / M)^(1/2))
+    (seed eq. 10) with its CFL number max |V^{n+1}| dt / l.
+The density summation stays ``solver.sph.mass_density_summation`` on the existing
+lists, called by the model on refresh steps only.
+
+fastmath here is every LLVM flag except nnan and ninf, so that the finiteness
+checks are not folded away; the arithmetic is that of the general path (the tests
+compare the two to rounding).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .diagnostics import StepDiagnostics, fill_totals
+from .errors import UnstableError
+from .momentum import semi_implicit_velocity
+from .rheology.free_drift import FreeDrift
+from .serial import serial_twin
+from .sph import mass_density_summation
+
+FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+TILT_NONE, TILT_FROM_CURRENTS, TILT_SSH = 0, 1, 2
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
+                    cache_x, cache_y, cache_mass, cache_floe, x_built, y_built, lat_seen, coriolis,
+                    u_air, v_air, u_water, v_water, dudt, dvdt, ssh_x, ssh_y, tilt_mode,
+                    two_omega, gravity, air_coefficient, water_coefficient, cos_turn, sin_turn,
+                    dt, picard_passes, box, use_box, out_x, out_y, out_u, out_v):
+    """Pass 1 (see the module docstring). Writes the new positions and velocities of
+    the n = idx.size cached particles into out_x, out_y, out_u, out_v (cell order).
+
+    Returns (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after,
+    moved_since_build, moved_this_step, residual, energy2, total_mass, momentum_x,
+    momentum_y): counts of particles, the CFL numbers max |V| dt / l with V^n and V^{n+1}
+    and the current l (1), displacements (m), the sum of
+    squared last Picard increments (m2/s2), sum m |V^{n+1}|^2 (J, twice the kinetic
+    energy), sum m (kg) and sum m V^{n+1} (kg m/s).
+    """
+    n = idx.shape[0]
+    bad_state = 0
+    bad_forcing = 0
+    stale = 0
+    bad_velocity = 0
+    outside = 0
+    cfl_before = 0.0
+    cfl_after = 0.0
+    moved_since_build = 0.0
+    moved_this_step = 0.0
+    residual = 0.0
+    energy2 = 0.0
+    total_mass = 0.0
+    momentum_x = 0.0
+    momentum_y = 0.0
+    deg = math.pi / 180.0
+    half_dt = 0.5 * dt
+    for k in prange(n):
+        i = idx[k]
+        xi = x[i]
+        yi = y[i]
+        ui = u[i]
+        vi = v[i]
+        mi = mass[i]
+        hi = floe[i]
+        li = sl[i]
+        lat_i = lat[i]
+        if not alive[i]:
+            stale += 1
+        if not (math.isfinite(xi) and math.isfinite(yi) and math.isfinite(lat_i) and math.isfinite(ui)
+                and math.isfinite(vi) and math.isfinite(mi) and math.isfinite(hi) and math.isfinite(li)
+                and math.isfinite(ref_sl[i]) and mi > 0.0 and hi > 0.0 and ref_sl[i] > 0.0):
+            bad_state += 1
+        if xi != cache_x[k] or yi != cache_y[k] or mi != cache_mass[k] or hi != cache_floe[k]:
+            stale += 1
+        ua = u_air[i]
+        va = v_air[i]
+        uw = u_water[i]
+        vw = v_water[i]
+        du = dudt[i]
+        dv = dvdt[i]
+        if not (math.isfinite(ua) and math.isfinite(va) and math.isfinite(uw) and math.isfinite(vw)
+                and math.isfinite(du) and math.isfinite(dv)):
+            bad_forcing += 1
+        inv_l2 = 1.0 / (li * li)
+        cfl_before = max(cfl_before, (ui * ui + vi * vi) * inv_l2)
+        if lat_i != lat_seen[k]:
+            lat_seen[k] = lat_i
+            coriolis[k] = two_omega * math.sin(lat_i * deg)
+        f = coriolis[k]
+        if tilt_mode == TILT_FROM_CURRENTS:
+            tilt_x = du - f * vw
+            tilt_y = dv + f * uw
+        elif tilt_mode == TILT_SSH:
+            gx = ssh_x[i]
+            gy = ssh_y[i]
+            if not (math.isfinite(gx) and math.isfinite(gy)):
+                bad_forcing += 1
+            tilt_x = -gravity * gx
+            tilt_y = -gravity * gy
+        else:
+            tilt_x = 0.0
+            tilt_y = 0.0
+        scale = air_coefficient * math.sqrt(ua * ua + va * va) / hi
+        bx = tilt_x + scale * ua
+        by = tilt_y + scale * va
+        uw_end = uw + half_dt * du
+        vw_end = vw + half_dt * dv
+        up = ui
+        vp = vi
+        last = 0.0
+        for _ in range(picard_passes):
+            unew, vnew = semi_implicit_velocity(up, vp, ui, vi, ui, vi, 0.0, 0.0, bx, by, uw_end, vw_end,
+                                                water_coefficient, hi, f, cos_turn, sin_turn, 0.0, 1.0, dt)
+            last = (unew - up) ** 2 + (vnew - vp) ** 2
+            up = unew
+            vp = vnew
+        residual += last
+        if not (math.isfinite(up) and math.isfinite(vp)):
+            bad_velocity += 1
+        xn = xi + dt * up
+        yn = yi + dt * vp
+        out_x[k] = xn
+        out_y[k] = yn
+        out_u[k] = up
+        out_v[k] = vp
+        speed2 = up * up + vp * vp
+        cfl_after = max(cfl_after, speed2 * inv_l2)
+        energy2 += mi * speed2
+        total_mass += mi
+        momentum_x += mi * up
+        momentum_y += mi * vp
+        # squared displacements (libm hypot would cost 40 % of the pass); roots taken once below
+        ex = xn - x_built[k]
+        ey = yn - y_built[k]
+        moved_since_build = max(moved_since_build, ex * ex + ey * ey)
+        moved_this_step = max(moved_this_step, (xn - xi) ** 2 + (yn - yi) ** 2)
+        if use_box and not (box[0] <= xn <= box[2] and box[1] <= yn <= box[3]):
+            outside += 1
+    return (bad_state, bad_forcing, stale, bad_velocity, outside, dt * math.sqrt(cfl_before),
+            dt * math.sqrt(cfl_after), math.sqrt(moved_since_build), math.sqrt(moved_this_step), residual,
+            energy2, total_mass, momentum_x, momentum_y)
+
+
+@njit(cache=True, parallel=True)
+def free_drift_commit(idx, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl, ref_sl,
+                      ref_density, cache_x, cache_y, work_x, work_y, update_smoothing, variable_smoothing,
+                      low, high, dt):
+    """Pass 2: scatter the step into the state (cell order k -> state index idx[k]),
+    copy the positions into the cache and the workspace, and, when
+    ``update_smoothing`` (a refreshed density), set l = l0 clip((M0 / M)^(1/2), low, high)
+    (seed eq. 10; l = l0 without variable smoothing). Returns the CFL number
+    max |V| dt / l with the new l (0 without the update). No fastmath: l is the same
+    to the bit as ``DynamicsModel._update_smoothing_length`` gives."""
+    cfl = 0.0
+    for k in prange(idx.shape[0]):
+        i = idx[k]
+        x[i] = new_x[k]
+        y[i] = new_y[k]
+        u[i] = new_u[k]
+        v[i] = new_v[k]
+        s11[i] = 0.0
+        s22[i] = 0.0
+        s12[i] = 0.0
+        cache_x[k] = new_x[k]
+        cache_y[k] = new_y[k]
+        work_x[k] = new_x[k]
+        work_y[k] = new_y[k]
+        if update_smoothing:
+            if variable_smoothing:
+                li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[k]), low), high)
+            else:
+                li = ref_sl[i]
+            sl[i] = li
+            cfl = max(cfl, math.sqrt(new_u[k] * new_u[k] + new_v[k] * new_v[k]) * dt / li)
+    return cfl
+
+
+free_drift_pass_serial = serial_twin(free_drift_pass, fastmath=FASTMATH)
+free_drift_commit_serial = serial_twin(free_drift_commit)
+
+_FORCING = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water")
+_TILT = {"none": TILT_NONE, "from-currents": TILT_FROM_CURRENTS, "ssh": TILT_SSH}
+_NO_BOX = np.zeros(4)
+
+
+def _forcing_arrays(tilt: str, forcing, n: int) -> list | None:
+    """The forcing arrays as contiguous float64, or None if one is missing or of the
+    wrong shape (the general step then raises the error that names it)."""
+    names = _FORCING + (("ssh_grad_x", "ssh_grad_y") if tilt == "ssh" else ())
+    arrays = []
+    for name in names:
+        arr = getattr(forcing, name)
+        if arr is None or np.shape(arr) != (n,):
+            return None
+        arrays.append(np.ascontiguousarray(arr, dtype=np.float64))
+    if tilt != "ssh":
+        arrays += [np.zeros(0), np.zeros(0)]
+    return arrays
+
+
+def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics | None:
+    """One ``DynamicsModel.step`` of free drift in the two passes above, on the model's
+    cached neighbour lists (a Verlet skin, so no walls or coast). The result is that of
+    the general step to rounding (tests/solver/test_free_drift_fast.py).
+
+    Returns None, having changed nothing, when the general step must run instead: no
+    cached lists, retired or externally moved particles, mass or floe thickness changed
+    outside the model, substeps needed, or a failed state or forcing check (the general
+    step then raises the error that names the array). Raises UnstableError when the
+    velocity becomes non-finite, like the general step.
+
+    After the update, as in ``DynamicsModel._reuse_with_skin``: the refresh counter
+    advances; when a refresh is due the density is summed on the lists, or the lists
+    are rebuilt if a particle has moved more than skin l / 2 since they were built (and
+    always when particles left the open boundary).
+    """
+    c = model._cache
+    if c is None or model.neighbour_skin <= 0 or not isinstance(model.rheology, FreeDrift):
+        return None
+    idx = c["index"]
+    n = idx.size
+    if n == 0 or n != state.n_alive or any(arr.shape != (state.n,) for arr in state.arrays().values()):
+        return None
+    p = model.params
+    arrays = _forcing_arrays(p.tilt, forcing, state.n)
+    if arrays is None:
+        return None
+    scratch = c.setdefault("fused", {"lat": np.full(n, np.nan), "coriolis": np.zeros(n), "next": np.empty((4, n))})
+    nxt = scratch["next"]
+    work = c["work"]
+    box = model.boundaries.open_boundary
+    serial = n < model.parallel_threshold
+    first = free_drift_pass_serial if serial else free_drift_pass
+    (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after, moved, step_move, residual,
+     energy2, total_mass, momentum_x, momentum_y) = first(
+        idx, state.alive, state.x, state.y, state.lat, state.u, state.v, state.mass, state.floe_thickness,
+        state.smoothing_length, state.reference_smoothing_length, c["x"], c["y"], c["mass"],
+        c["floe_thickness"], c["x_built"], c["y_built"], scratch["lat"], scratch["coriolis"], *arrays,
+        _TILT[p.tilt], 2.0 * p.earth_rotation, p.gravity, p.air_density * p.air_drag / p.ice_density,
+        work.water_coefficient, work.cos_turn, work.sin_turn, dt, int(model.rheology.picard_passes),
+        _NO_BOX if box is None else np.array(box), box is not None, nxt[0], nxt[1], nxt[2], nxt[3])
+    if stale or bad_state or bad_forcing or not cfl_before <= model.max_cfl:
+        return None
+    if bad_velocity:
+        raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
+                            f"{model.rheology.name!r}; reduce dt or use method 'mevp'")
+    diag = StepDiagnostics(iterations=int(model.rheology.picard_passes), residual=math.sqrt(residual / n),
+                           kinetic_energy=0.5 * energy2, total_mass=total_mass, momentum_x=momentum_x,
+                           momentum_y=momentum_y, cfl=cfl_after, neighbour_count=float(work.neighbours.shape[0] / n))
+    model.last_residual_history = np.zeros(1)
+    # what the general step's end-of-step _prepare would do
+    rebuild = refresh = False
+    if outside:
+        rebuild = True
+    elif step_move > 0.0:       # unchanged positions: the general step keeps its cache as it is
+        model._steps_since_refresh += 1
+        if model._steps_since_refresh >= model.derived_interval:
+            rebuild = moved >= 0.5 * model.neighbour_skin * c["l_min"]
+            refresh = not rebuild
+    if refresh:
+        model._steps_since_refresh = 0
+        work.x[:n] = nxt[0]
+        work.y[:n] = nxt[1]
+        density = mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, n, work.offsets,
+                                         work.neighbours, model.kind)
+        model._derived(state, idx, work, density)
+        c["floe_thickness"] = work.floe_thickness.copy()
+    commit = free_drift_commit_serial if serial else free_drift_commit
+    low, high = model.smoothing_bounds
+    cfl = commit(idx, nxt[0], nxt[1], nxt[2], nxt[3], work.mass_density, state.x, state.y, state.u, state.v,
+                 state.s11, state.s22, state.s12, state.smoothing_length, state.reference_smoothing_length,
+                 state.reference_mass_density, c["x"], c["y"], work.x, work.y, refresh, model.variable_smoothing,
+                 low, high, dt)
+    if refresh:
+        diag.cfl = cfl
+    if rebuild:
+        _rebuild(model, state, idx, diag, dt)
+    return diag
+
+
+def _rebuild(model, state, idx, diag: StepDiagnostics, dt: float) -> None:
+    """End of a fused step that retires particles or outgrew the skin: what the general
+    step does there (retire, rebuild the lists and the density, smoothing length, totals)."""
+    leaving = model.boundaries.outside_open_boundary(state.x[idx], state.y[idx])
+    if leaving.any():
+        gone = idx[leaving]
+        state.alive[gone] = False
+        diag.retired_count = int(gone.size)
+        diag.retired_mass = float(state.mass[gone].sum())
+    model._cache = None
+    work = model._prepare(state)
+    model._update_smoothing_length(state, model._cache["index"], work.mass_density[:work.n_real])
+    fill_totals(diag, state, dt)
