@@ -128,6 +128,14 @@ class Numerics(_Section):
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
     evp_subcycles: int = Field(120, ge=10, le=10000, description="EVP subcycles per step (Hunke 1997: 120-240).")
     gradient_correction: bool = Field(False, description="Bonet-Lok kernel-gradient correction.")
+    free_drift_below_m_s: float = Field(
+        1e-3, ge=0.0, le=1.0,
+        description="Run the viscous-plastic scene as free drift while internal stress can change velocities by "
+                    "at most this, m/s (sqrt(2 max(P/l) / (rho_w C_w)); forecast/skips.py); 0: never.")
+    mevp_adapt_residual: float = Field(
+        1e-4, ge=0.0, le=1.0,
+        description="Redo a step whose mEVP solve ends above this residual, m/s, as smaller substeps; 0: never.")
+    max_step_splits: int = Field(3, ge=0, le=6, description="Most halvings of such a step (2^n substeps).")
     thermodynamics_model: Literal["zero-layer", "multi-layer"] = Field(
         "multi-layer", description="Column model: multi-layer conduction (seed eq. 1; the default, chosen in "
         "docs/bench/thermo.md: same cost, no spurious midday melt) or the Semtner zero-layer.")

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import time as wallclock
 from collections import Counter
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Callable
 
 import numpy as np
 
 from forecast.errors import Cancelled, UnstableConfiguration
+from forecast.skips import CHECK_EVERY_S, StepSplitter, StressBound, dynamic_records, static_records
 from forecast.writers.base import IterationInterval, Snapshot, Writer
 from solver.errors import SolverError
 from solver.forcing import DynamicsForcing, ThermoForcing
@@ -67,12 +68,26 @@ class Bookkeeping:
     initial_mass_kg: float = 0.0
     parameterised: list[str] = field(default_factory=list)
     warnings: dict[str, int] = field(default_factory=dict)
+    #: what the run skipped or adapted, by name: status, reason and counts (forecast.skips)
+    skips: dict[str, dict] = field(default_factory=dict)
+    free_drift_steps: int = 0          # steps run as free drift by the stress bound
+    rheology_steps: int = 0            # steps that ran the stress solver under the bound
+    rheology_switches: int = 0
+    stress_bound_max_m_s: float = 0.0
+    free_drift_now: int = -1           # the bound's current verdict (-1: not evaluated yet)
+    split_steps: int = 0               # steps redone as substeps after an unconverged mEVP solve
+    split_unresolved: int = 0
+    largest_split: int = 1
+    substeps_run: int = 0
+    discarded_iterations: int = 0      # mEVP iterations of the undone attempts
 
     def warn(self, message: str) -> None:
         self.warnings[message] = self.warnings.get(message, 0) + 1
 
     def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        data = {f.name: getattr(self, f.name) for f in fields(self)}
+        data["skips"] = {**self.skips, **dynamic_records(self)}
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> "Bookkeeping":
@@ -84,8 +99,13 @@ class ForecastModel:
 
     def __init__(self, state: ParticleState, projection, environment, dynamics, thermo, start: np.datetime64,
                  thermo_every: int, thermo_dt: float, fill_missing: Callable | None = None,
-                 thermo_variables: tuple[str, ...] = (), ssh_tilt: bool = False):
+                 thermo_variables: tuple[str, ...] = (), ssh_tilt: bool = False,
+                 free_dynamics=None, stress_bound: StressBound | None = None,
+                 splitter: StepSplitter | None = None):
         self.state = state
+        self.free_dynamics = free_dynamics
+        self.stress_bound = stress_bound if free_dynamics is not None else None
+        self.splitter = splitter
         self.projection = projection
         self.environment = environment
         self.dynamics = dynamics
@@ -97,6 +117,10 @@ class ForecastModel:
         self.thermo_variables = thermo_variables
         self.ssh_tilt = ssh_tilt
         self.book = Bookkeeping(initial_mass_kg=float(np.sum(state.mass[state.alive])))
+        if self.stress_bound is not None:
+            self.book.skips["rheology_active_set"] = self.stress_bound.describe()
+        if splitter is not None:
+            self.book.skips["mevp_step_splitting"] = splitter.describe()
         self._angle = None
 
     # ------------------------------------------------------------- geography
@@ -172,20 +196,24 @@ class ForecastModel:
 
     # ------------------------------------------------------------- stepping
     def step(self, iteration: int, dt: float) -> None:
-        """Advance from iteration to iteration + 1."""
+        """Advance from iteration to iteration + 1: the dynamics (as free drift when the
+        stress bound allows, split when mEVP did not converge; forecast.skips), then the
+        thermodynamics when due."""
         st = self.state
-        lon, lat = self.positions()
-        st.lat[:] = lat
-        if self._angle is None or iteration % self.thermo_every == 0:
-            self._angle = self.rotation(lon, lat)
-        forcing = self.dynamics_forcing(self.time_at((iteration + 0.5) * dt), lon, lat, self._angle)
+        dynamics = self.dynamics
+        if self.stress_bound is not None and self.stress_bound.free_drift(st, iteration, self.book):
+            dynamics = self.free_dynamics
+        splitter = self.splitter if dynamics is self.dynamics else None
+        saved = {k: v.copy() for k, v in st.arrays().items()} if splitter is not None else None
         alive_before = st.alive.copy()
-        try:
-            diag = self.dynamics.step(st, forcing, dt)
-        except SolverError as exc:
-            raise UnstableConfiguration(f"dynamics step {iteration + 1} at "
-                                        f"{(iteration + 1) * dt / 3600.0:.2f} h: {exc}") from None
-        self._record_dynamics(diag, alive_before)
+        start = iteration * dt
+        diag = self._advance(dynamics, iteration, start, dt, refresh_angle=iteration % self.thermo_every == 0)
+        if saved is not None and splitter.needs_split(diag):
+            diags = self._split(dynamics, splitter, iteration, start, dt, saved, diag)
+        else:
+            diags = [diag]
+        for k, d in enumerate(diags):
+            self._record_dynamics(d, alive_before if k == 0 else None)
         self.check_finite(iteration + 1, dt, "dynamics")
         if self.thermo is not None and (iteration + 1) % self.thermo_every == 0:
             lon, lat = self.positions()
@@ -204,6 +232,51 @@ class ForecastModel:
             self.check_finite(iteration + 1, dt, "thermodynamics")
         self.book.dynamics_steps += 1
 
+    def _advance(self, dynamics, iteration: int, start: float, dt: float, refresh_angle: bool = False):
+        """One solver step of dt seconds from model time ``start`` (s), forcing at its
+        middle; the east/north -> x/y rotation is refreshed when asked (every
+        thermo_every steps, as the particles drift)."""
+        st = self.state
+        lon, lat = self.positions()
+        st.lat[:] = lat
+        if self._angle is None or refresh_angle:
+            self._angle = self.rotation(lon, lat)
+        forcing = self.dynamics_forcing(self.time_at(start + 0.5 * dt), lon, lat, self._angle)
+        try:
+            return dynamics.step(st, forcing, dt)
+        except SolverError as exc:
+            raise UnstableConfiguration(f"dynamics step {iteration + 1} at "
+                                        f"{(start + dt) / 3600.0:.2f} h: {exc}") from None
+
+    def _split(self, dynamics, splitter: StepSplitter, iteration: int, start: float, dt: float, saved, first):
+        """Undo the step and redo it with ``splitter.iteration_factor`` times the mEVP
+        iteration cap, then as 2, 4, ... substeps with that cap, until every solve ends
+        under the limit (or the finest split is reached); the accepted diagnostics."""
+        st = self.state
+        book = self.book
+        book.split_steps += 1
+        book.discarded_iterations += int(getattr(first, "iterations", 0) or 0)
+        rheology = dynamics.rheology
+        dynamics.rheology = replace(rheology, max_iterations=int(rheology.max_iterations * splitter.iteration_factor))
+        try:
+            for level in range(0, splitter.max_splits + 1):
+                for name, values in saved.items():
+                    getattr(st, name)[...] = values
+                parts = 2 ** level
+                diags = [self._advance(dynamics, iteration, start + k * dt / parts, dt / parts) for k in range(parts)]
+                book.substeps_run += parts
+                book.largest_split = max(book.largest_split, parts)
+                if not any(splitter.needs_split(d) for d in diags):
+                    return diags
+                if level < splitter.max_splits:
+                    book.discarded_iterations += sum(int(getattr(d, "iterations", 0) or 0) for d in diags)
+        finally:
+            dynamics.rheology = rheology
+        book.split_unresolved += 1
+        book.warn(f"mEVP still ended above {splitter.residual_limit:g} m/s with {splitter.iteration_factor:g} times "
+                  f"the iteration cap and {2 ** splitter.max_splits} substeps; the finest split was kept")
+        return diags
+
     def _record_dynamics(self, diag, alive_before) -> None:
         book = self.book
         iterations = int(getattr(diag, "iterations", 0) or 0)
@@ -217,7 +290,8 @@ class ForecastModel:
             book.max_cfl = max(book.max_cfl, float(cfl))
         for message in getattr(diag, "warnings", ()) or ():
             book.warn(str(message))
-        book.left_domain += int(np.count_nonzero(alive_before & ~self.state.alive))
+        if alive_before is not None:
+            book.left_domain += int(np.count_nonzero(alive_before & ~self.state.alive))
 
     def check_finite(self, iteration: int, dt: float, stage: str) -> None:
         """Refuse to go on (and so to write NaN products) when an active particle is not finite."""
@@ -362,6 +436,17 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
         dynamics.initialise(state)
     except SolverError as exc:
         raise UnstableConfiguration(f"the seeded particles cannot be initialised: {exc}") from None
+    free_dynamics = stress_bound = splitter = None
+    if phys.rheology != "free-drift" and num.free_drift_below_m_s > 0:
+        free_dynamics = DynamicsModel(params, make_rheology("free-drift"), kernel=num.kernel,
+                                      gradient_correction=num.gradient_correction, land=inputs.land,
+                                      open_boundary=inputs.open_boundary)
+        free_dynamics.initialise(state)
+        stress_bound = StressBound(params, num.free_drift_below_m_s,
+                                   max(1, int(round(CHECK_EVERY_S / num.dt_dynamics))))
+    if phys.rheology != "free-drift" and num.rheology_method == "mevp" and num.mevp_adapt_residual > 0 \
+            and num.max_step_splits > 0:
+        splitter = StepSplitter(max(num.mevp_adapt_residual, num.mevp_tolerance), num.max_step_splits)
     thermo = None
     if phys.thermodynamics:
         thermo_params = ThermoParams(ice_density=phys.ice_density, air_density=phys.air_density,
@@ -369,9 +454,12 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
         thermo = make_thermo(num.thermodynamics_model, thermo_params, state.n)
     start = np.datetime64(scene.start.replace(tzinfo=None), "ms")
     every = int(round(num.dt_thermodynamics / num.dt_dynamics))
-    return ForecastModel(state, inputs.projection, inputs.environment, dynamics, thermo, start, every,
+    model = ForecastModel(state, inputs.projection, inputs.environment, dynamics, thermo, start, every,
                          num.dt_thermodynamics, fill_missing if thermo is not None else None,
-                         inputs.thermo_variables, ssh_tilt=phys.tilt == "ssh")
+                         inputs.thermo_variables, ssh_tilt=phys.tilt == "ssh", free_dynamics=free_dynamics,
+                         stress_bound=stress_bound, splitter=splitter)
+    model.book.skips.update(static_records(scene, inputs, dynamics))
+    return model
 
 
 def warning_summary(book: Bookkeeping) -> list[str]:

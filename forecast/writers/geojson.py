@@ -12,6 +12,7 @@ exactly what fields.nc and particles.nc hold (and a restarted run needs no extra
 """
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -103,13 +104,19 @@ def ice_edge_geometry(lon, lat, concentration, clip) -> MultiPolygon:
     return _as_multipolygon(region.intersection(clip))
 
 
+@functools.lru_cache(maxsize=8)
+def _equal_area(lon0: float, lat0: float) -> Transformer:
+    """lon/lat -> Lambert azimuthal equal-area about (lon0, lat0), built once per centre
+    (pyproj builds a transformer in about 10 ms; an export asks for one per output time)."""
+    return Transformer.from_crs("EPSG:4326", f"+proj=laea +lat_0={lat0} +lon_0={lon0} +datum=WGS84",
+                                always_xy=True)
+
+
 def polygon_area_km2(geometry, bbox) -> float:
     """Area (km2) of a lon/lat geometry in a Lambert azimuthal equal-area projection about the box centre."""
     if geometry.is_empty:
         return 0.0
-    lon0, lat0 = 0.5 * (bbox[0] + bbox[2]), 0.5 * (bbox[1] + bbox[3])
-    transformer = Transformer.from_crs("EPSG:4326", f"+proj=laea +lat_0={lat0} +lon_0={lon0} +datum=WGS84",
-                                       always_xy=True)
+    transformer = _equal_area(0.5 * (bbox[0] + bbox[2]), 0.5 * (bbox[1] + bbox[3]))
     return float(shapely.transform(geometry, lambda xy: np.column_stack(transformer.transform(xy[:, 0], xy[:, 1])))
                  .area) / 1e6
 

@@ -1,0 +1,187 @@
+"""Skipping what a scene does not need, and adapting a step that did not converge.
+
+Two decisions the forecast makes around the solver (never inside its kernels), each
+recorded in run.json (``bookkeeping.skips``) with its reason and counts; their speed
+gained and error added are measured in docs/bench/pipeline.md.
+
+**Rheology active set at scene level** (:class:`StressBound`). The divergence of the
+vertically integrated stress is bounded by the largest strength over the shortest
+length it can vary across. With the plastic stresses inside the yield ellipse
+(|sigma_ij| <= P) and the SPH divergence of a field that changes by P over one
+smoothing length l (a factor 2 for the sum of the two one-sided kernel terms),
+
+    F_max = 2 max_k (P_k / l_k),      P_k = P0 hbar_k exp(-C (1 - A_k))      (N/m2)
+
+A force per area F changes the velocity of ice held by quadratic water drag by at
+most its speed against still water, ``sqrt(F / (rho_w C_w))`` (the drag's response is
+weakest when the ice moves with the water; with a relative speed V already present the
+change is F / (2 rho_w C_w V), smaller). So when
+
+    delta_u = sqrt(F_max / (rho_w C_w)) <= numerics.free_drift_below_m_s     (default 1 mm/s)
+
+no particle's velocity can differ from free drift by more than that, and the step runs
+as free drift (no mEVP iterations). The bound is re-evaluated from the current state
+at every check (every ``CHECK_EVERY_S`` of model time), so ice that converges and
+strengthens switches the rheology back on. Without water drag (C_w = 0) there is no
+bound and the rheology always runs.
+
+**mEVP non-convergence adapted** (:class:`StepSplitter`). A viscous-plastic step whose
+mEVP solve ends at its iteration cap with a residual above
+``numerics.mevp_adapt_residual`` (default 1e-4 m/s: docs/bench/pareto.md measures that
+a tolerance of 1e-4 m/s keeps every error measure within 4 %; never below the scene's
+own tolerance) is undone and redone, first at the same dt with ``ITERATION_FACTOR``
+times the cap, then as 2, 4, ... up to 2**``numerics.max_step_splits`` equal substeps
+with that cap, each with its forcing at its own middle (mEVP converges in fewer
+iterations at a smaller dt: its relaxation alpha grows as sqrt(dt)). If the finest
+split still ends above the limit, that result is kept with a warning.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: the mEVP iteration cap of a redone step, times the scene's cap (mEVP needs iterations
+#: in proportion to its relaxation alpha, so a capped solve short by a few times is
+#: finished at the same dt; beyond that the step is split)
+ITERATION_FACTOR = 4.0
+#: model seconds between evaluations of the stress bound (cheap: one pass over the particles)
+CHECK_EVERY_S = 600.0
+
+
+def max_stress_divergence(state, params) -> float:
+    """F_max = 2 max (P / l) over alive particles, N/m2 (module docstring); 0 without ice."""
+    alive = state.alive
+    if not alive.any():
+        return 0.0
+    hbar = state.mean_thickness[alive]
+    concentration = state.concentration[alive]
+    strength = params.ice_strength * hbar * np.exp(-params.strength_concentration_exponent * (1.0 - concentration))
+    ratio = strength / state.smoothing_length[alive]
+    ratio = ratio[np.isfinite(ratio)]
+    return float(2.0 * ratio.max()) if ratio.size else 0.0
+
+
+def stress_speed_bound(state, params) -> float:
+    """delta_u = sqrt(F_max / (rho_w C_w)), m/s: the largest velocity change internal
+    stress can cause against the water drag; inf without water drag."""
+    if params.water_drag <= 0.0:
+        return math.inf
+    return math.sqrt(max_stress_divergence(state, params) / (params.water_density * params.water_drag))
+
+
+@dataclass
+class StressBound:
+    """Decides, every ``check_every`` steps, whether the stress solver is needed; the
+    counts live in the run's Bookkeeping (so checkpoints carry them)."""
+
+    params: object
+    threshold_m_s: float
+    check_every: int
+
+    def free_drift(self, state, iteration: int, book) -> bool:
+        """True when this step may run as free drift."""
+        if book.free_drift_now < 0 or iteration % self.check_every == 0:
+            bound = stress_speed_bound(state, self.params)
+            book.stress_bound_max_m_s = max(book.stress_bound_max_m_s, bound)
+            free = int(bound <= self.threshold_m_s)
+            if book.free_drift_now >= 0 and free != book.free_drift_now:
+                book.rheology_switches += 1
+            book.free_drift_now = free
+        if book.free_drift_now:
+            book.free_drift_steps += 1
+        else:
+            book.rheology_steps += 1
+        return bool(book.free_drift_now)
+
+    def describe(self) -> dict:
+        return {"threshold_m_s": self.threshold_m_s, "checked_every_steps": self.check_every}
+
+
+@dataclass
+class StepSplitter:
+    """Redoes a step whose mEVP solve stopped unconverged as 2**k substeps."""
+
+    residual_limit: float
+    max_splits: int
+    iteration_factor: float = ITERATION_FACTOR
+
+    def needs_split(self, diag) -> bool:
+        residual = getattr(diag, "residual", None)
+        return bool(self.residual_limit > 0 and residual is not None and np.isfinite(residual)
+                    and residual > self.residual_limit)
+
+    def describe(self) -> dict:
+        return {"residual_limit_m_s": self.residual_limit, "max_splits": self.max_splits,
+                "iteration_factor": self.iteration_factor}
+
+
+def dynamic_records(book) -> dict:
+    """run.json entries of the two decisions above, and of retired particles, from the run's counts."""
+    out = {"retired_particles": retired_record(book)}
+    active = book.skips.get("rheology_active_set")
+    if active is not None and "threshold_m_s" in active:
+        out["rheology_active_set"] = {
+            **active,
+            "status": "applied" if book.free_drift_steps else "not applied",
+            "reason": ("free drift while internal stress can change velocities by at most "
+                       f"numerics.free_drift_below_m_s = {active['threshold_m_s']:g} m/s, bounded by "
+                       f"sqrt(2 max(P/l) / (rho_w C_w)): largest bound seen {book.stress_bound_max_m_s:.3g} m/s"),
+            "free_drift_steps": book.free_drift_steps, "rheology_steps": book.rheology_steps,
+            "switches": book.rheology_switches}
+    split = book.skips.get("mevp_step_splitting")
+    if split is not None and "residual_limit_m_s" in split:
+        out["mevp_step_splitting"] = {
+            **split,
+            "status": "applied" if book.split_steps else "not applied",
+            "reason": ("a viscous-plastic step whose mEVP solve ended above numerics.mevp_adapt_residual = "
+                       f"{split['residual_limit_m_s']:g} m/s is redone with {split['iteration_factor']:g} times "
+                       f"the iteration cap, then as up to 2^{split['max_splits']} equal substeps"),
+            "adapted_steps": book.split_steps, "largest_split": book.largest_split,
+            "substeps_run": book.substeps_run, "discarded_iterations": book.discarded_iterations,
+            "still_above_after_finest_split": book.split_unresolved}
+    return out
+
+
+def static_records(scene, inputs, dynamics) -> dict:
+    """run.json entries of the skips decided before the run starts: neighbour-list reuse,
+    tidal constituents dropped, products not asked for."""
+    out = {}
+    skin = float(getattr(dynamics, "neighbour_skin", 0.0))
+    out["neighbour_skin"] = (
+        {"status": "applied", "skin_fraction_of_l": skin,
+         "reason": f"free drift without coast or walls: lists of pairs within (support + {skin:g}) l are reused "
+                   f"until a particle has moved {skin:g} l / 2"}
+        if skin > 0 else
+        {"status": "not applied",
+         "reason": "the lists are rebuilt every step: the rheology needs its stress gradients on current pairs, or "
+                   "coast/wall mirror ghosts move with the particles"})
+    dropped = {}
+    for reader in inputs.environment.readers.get("tides", []):
+        dropped.update(getattr(reader, "dropped", {}) or {})
+    if scene.forcing.tides is not None:
+        out["tidal_constituents"] = {
+            "status": "applied" if dropped else "not applied",
+            "dropped_peak_m_s": {k: float(v) for k, v in dropped.items()},
+            "reason": "constituents whose largest current amplitude inside the box is below the reader's threshold "
+                      "(forecast.readers.tidal.DEFAULT_MIN_AMPLITUDE) are not summed"}
+    from forecast.scene import PRODUCT_NAMES
+
+    asked = set(scene.output.products)
+    figures = "report.html" in asked
+    out["products"] = {
+        "status": "applied" if len(asked) < len(PRODUCT_NAMES) else "not applied",
+        "asked": sorted(asked),
+        "reason": ("only the asked-for products are published; the map and time-series figures are drawn only "
+                   "with report.html" + ("" if figures else " (not asked: skipped)"))}
+    return out
+
+
+def retired_record(book) -> dict:
+    """Particles retired (melted out or left the open boundary): no longer stepped."""
+    retired = int(book.melted_out + book.left_domain)
+    return {"status": "applied" if retired else "not applied", "melted_out": int(book.melted_out),
+            "left_domain": int(book.left_domain),
+            "reason": "retired particles keep their slot (alive = false) and take no part in the dynamics, "
+                      "thermodynamics or gridding"}
