@@ -145,6 +145,19 @@ def _sample_points(q_x, q_y, p_x, p_y, p_l, p_m, p_h, p_u, p_v, active, kind):
     return out
 
 
+# the same loops on one thread: starting a parallel region costs more than it saves for
+# a few thousand particles (0.1-10 ms a call, the more so on a loaded machine; the
+# solver's parallel_threshold, docs/bench/solver.md)
+_normalisation_serial = nb.njit(cache=True)(_normalisation.py_func)
+_sample_points_serial = nb.njit(cache=True)(_sample_points.py_func)
+#: below this many active particles the serial kernels run
+PARALLEL_MIN_PARTICLES = 4000
+
+
+def _parallel(active) -> bool:
+    return int(np.count_nonzero(active)) >= PARALLEL_MIN_PARTICLES
+
+
 @dataclass
 class OutputGrid:
     """The regular lat-lon grid of fields.nc: cell centres and cell areas, water mask."""
@@ -209,7 +222,7 @@ def grid_particles(grid: OutputGrid, lon, lat, x, y, smoothing_length, mass, flo
     active = np.ascontiguousarray(active, dtype=np.bool_)
     args = [np.ascontiguousarray(a, dtype=np.float64) for a in (lon, lat, x, y, smoothing_length)]
     lon0, lat0 = float(grid.lon[0]), float(grid.lat[0])
-    norm = _normalisation(*args, active, grid.node_x, grid.node_y, lon0, lat0, grid.dlon, grid.dlat,
+    norm = (_normalisation if _parallel(active) else _normalisation_serial)(*args, active, grid.node_x, grid.node_y, lon0, lat0, grid.dlon, grid.dlat,
                           grid.cell_area, grid.water, kind)
     fields = [np.ascontiguousarray(a, dtype=np.float64) for a in (mass, floe_thickness, u_east, v_north)]
     mass_density, weight, weighted_h, weighted_u, weighted_v = _deposit(
@@ -245,10 +258,11 @@ def sample_particles(query_x, query_y, x, y, smoothing_length, mass, floe_thickn
     """SPH values at query points (projected metres): concentration, floe_thickness (NaN without
     ice), mean_thickness, u_east, v_north (NaN without ice)."""
     kind = kernel_code(kernel)
-    sums = _sample_points(np.ascontiguousarray(query_x, float), np.ascontiguousarray(query_y, float),
-                          *[np.ascontiguousarray(a, dtype=np.float64) for a in
-                            (x, y, smoothing_length, mass, floe_thickness, u_east, v_north)],
-                          np.ascontiguousarray(active, dtype=np.bool_), kind)
+    active = np.ascontiguousarray(active, dtype=np.bool_)
+    kernel_sums = _sample_points if _parallel(active) else _sample_points_serial
+    sums = kernel_sums(np.ascontiguousarray(query_x, float), np.ascontiguousarray(query_y, float),
+                       *[np.ascontiguousarray(a, dtype=np.float64) for a in
+                         (x, y, smoothing_length, mass, floe_thickness, u_east, v_north)], active, kind)
     mass_density, weighted_h, weighted_u, weighted_v = sums
     mean_thickness = mass_density / ice_density
     concentration, floe, u, v = _ice_fields(mean_thickness, mass_density, weighted_h, weighted_u, weighted_v)

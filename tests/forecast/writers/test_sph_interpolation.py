@@ -88,3 +88,25 @@ def test_cell_areas_sum_to_the_box_area():
     radius = 6371008.8
     exact = radius ** 2 * np.deg2rad(BBOX[2] - BBOX[0]) * (np.sin(np.deg2rad(BBOX[3])) - np.sin(np.deg2rad(BBOX[1])))
     assert grid.cell_area.sum() * grid.lon.size == pytest.approx(exact, rel=1e-12)
+
+
+def test_serial_and_parallel_kernels_agree(monkeypatch):
+    """Below PARALLEL_MIN_PARTICLES the one-thread kernels run; both give the same sums
+    (each particle's or point's loop runs in the same order: equal to the last bit)."""
+    import forecast.writers.sph_interpolation as si
+
+    projection = LocalProjection.for_bbox(BBOX)
+    rng = np.random.default_rng(5)
+    lon, lat = rng.uniform(BBOX[0], BBOX[2], 300), rng.uniform(BBOX[1], BBOX[3], 300)
+    x, y = projection.forward(lon, lat)
+    grid = OutputGrid.for_bbox(BBOX, 0.05, projection)
+    args = (x, y, rng.uniform(800.0, 3000.0, 300), rng.uniform(1e8, 1e9, 300), rng.uniform(0.1, 0.5, 300),
+            rng.normal(0, 0.2, 300), rng.normal(0, 0.2, 300), np.ones(300, bool))
+    results = []
+    for threshold in (10 ** 9, 1):          # serial, then parallel
+        monkeypatch.setattr(si, "PARALLEL_MIN_PARTICLES", threshold)
+        gridded = grid_particles(grid, lon, lat, *args, RHO)
+        points = sample_particles(x[:50] + 100.0, y[:50], *args, RHO)
+        results.append((gridded.mean_thickness, points["mean_thickness"], points["u_east"]))
+    for serial, parallel in zip(*results):
+        np.testing.assert_array_equal(serial, parallel)
