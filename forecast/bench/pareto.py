@@ -72,6 +72,12 @@ SEED_VARIANTS = (
     Variant("multi-layer", ("numerics.thermodynamics_model=multi-layer",)),
     Variant("free drift", ("physics.rheology=free-drift",)),
     Variant("dt 120 + tol 1e-4", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-4")),
+    Variant("mEVP tol 1e-5", ("numerics.mevp_tolerance=1e-5",)),
+    Variant("dt 120 + tol 1e-5", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-5")),
+    Variant("dt 200 s", ("numerics.dt_dynamics=200",)),
+    Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
+    Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
+    Variant("VP, no free-drift skip", ("numerics.free_drift_below_m_s=0",)),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
@@ -97,7 +103,10 @@ def run_variant(scene_path: Path, sets: tuple[str, ...], hours: float, out_dir: 
 
     result = run_forecast(scene, out_dir, progress=progress)
     cost = marks.get("products", 0.0) - marks.get("simulate", 0.0)
-    return {"cost_s": cost, "simulate_wall_s": result.timings.get("simulate_s"), **read_products(out_dir, scene)}
+    book = json.loads((out_dir / "run.json").read_text()).get("bookkeeping", {})
+    return {"cost_s": cost, "simulate_wall_s": result.timings.get("simulate_s"),
+            "solver_iterations": book.get("solver_iterations"), "skips": book.get("skips", {}),
+            **read_products(out_dir, scene)}
 
 
 def read_products(out_dir: Path, scene) -> dict:
