@@ -6,7 +6,8 @@
   runs one member before the clock starts (imports and numba cache loading are a
   per-process cost, not a per-member one). Speed-up is against one worker.
 - ``ensemble-service``: three small ensembles in a row over HTTP on the service's
-  long-lived cluster against the same three each on a LocalCluster of its own.
+  long-lived cluster against the same three each through ``icedrift ensemble`` with a
+  LocalCluster of its own.
 - ``ensemble-reproducibility``: a 20-member ensemble of the seed case run twice with
   the same seed and once with another, each on an embedded LocalCluster of 2 process
   workers (quick: 1 h; full: the whole 96 h): whether every product is identical with
@@ -221,17 +222,18 @@ def _http_scene(seed: int, sets: dict) -> dict:
 def ensemble_service(quick: bool) -> dict:
     """Three 3-member ensembles of the seed case in a row (seeds 1, 2, 3; quick: 1 h free
     drift, full: 3 h viscous-plastic) submitted over HTTP to ``icedrift serve`` with its
-    long-lived cluster of 2 workers, submit to succeeded; then the same three through
-    run_ensemble with a LocalCluster of 2 workers started per run (what one cluster per
-    job would cost). Times are wall seconds; the CPU time of this process and its children."""
+    long-lived cluster of 2 workers, submit to succeeded; then the same three each through
+    ``icedrift ensemble --workers 2`` in a fresh process with a LocalCluster of its own
+    (what one cluster per job would cost: the service's job process is fresh too). Times
+    are wall seconds; the CPU time of this process and its children."""
     import shutil
+    import subprocess
+    import sys
     import time
 
     import httpx
 
     from forecast.bench.service_server import Server, wait_for
-    from forecast.ensemble import run_ensemble
-    from forecast.ensemble.settings import ensemble_from_mapping
 
     sets = ({"duration_hours": 1, "physics.rheology": "free-drift"} if quick else {"duration_hours": 3})
     out: dict = {"scene": f"seed case, 3 members, {sets}", "load_average_start": os.getloadavg()[0]}
@@ -253,12 +255,17 @@ def ensemble_service(quick: bool) -> dict:
         finally:
             server.stop()
         out["load_average_after_service"] = os.getloadavg()[0]
+        overrides = [f"{k}={json.dumps(v)}" for k, v in sets.items()] + ["ensemble.members=3"]
         for seed in (1, 2, 3):
-            scene, settings = ensemble_from_mapping(_http_scene(seed, sets), root / "data")
+            # like a service job's worker process: a fresh process, but with a LocalCluster of its own
+            target = root / f"per-job-{seed}"
+            command = [sys.executable, "-m", "service.cli", "ensemble", str(SAMPLE), "--out", str(target),
+                       "--workers", "2", "--quiet"] + [f"--set={o}" for o in overrides + [f"ensemble.seed={seed}"]]
             t = time.perf_counter()
-            result = run_ensemble(scene, settings, root / f"embedded-{seed}", workers=2)
+            subprocess.run(command, check=True, capture_output=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
             out[f"per_job_cluster_seed{seed}_s"] = round(time.perf_counter() - t, 2)
-            out[f"per_job_cluster_seed{seed}_members_s"] = round(result.timings["members_s"], 2)
+            record = json.loads((target / "ensemble.json").read_text())
+            out[f"per_job_cluster_seed{seed}_members_s"] = round(record["timings"]["members_s"], 2)
     cpu = os.times()
     out["cpu_s_self"] = round(cpu.user + cpu.system - cpu_start.user - cpu_start.system, 1)
     out["cpu_s_children"] = round(cpu.children_user + cpu.children_system
