@@ -36,6 +36,8 @@ from .sph import gradient_correction, mass_density_summation, mass_weighted_grad
 from .state import ParticleState
 from .workspace import Workspace
 
+SMOOTHING_PASSES = 2    # fixed-point passes of the smoothing length at a skin-list rebuild
+
 
 class DynamicsModel:
     """SPH momentum solver for sea ice (shared PHYSICS.md sections 1-3).
@@ -226,6 +228,33 @@ class DynamicsModel:
         state.concentration[idx] = concentration
         state.floe_thickness[idx] = floe
 
+    def _iterate_smoothing(self, state, idx, x, y, mass, l_lists, density, offsets, neighbours, l_min):
+        """Skin lists (no ghosts) only: the lists were just built with the smoothing length
+        l_old of the last refresh, which lags the positions by up to ``derived_interval``
+        steps. ``SMOOTHING_PASSES`` fixed-point passes of seed eq. 10,
+        l <- l0 clip((M0 / M(l))^(1/2)), each followed by M(l) on the same lists, bring the
+        summation to the current density. The lists hold every pair within (s + skin) l_old,
+        so l is capped at l_old (1 + skin / (2 s)), which leaves half the skin for motion:
+        the skin trigger length l_min is halved. After 2 h of hourly refreshes, 99,856
+        drifting particles: 1 pass leaves 1432 particles more than 1 % off the every-step
+        density, 2 passes 72, 4 passes 24 (docs/bench/solver.md).
+        Returns (l, M, l_min) for the workspace."""
+        if not self.variable_smoothing:
+            return l_lists, density, l_min
+        low, high = self.smoothing_bounds
+        cap = l_lists * (1.0 + 0.5 * self.neighbour_skin / self.support)
+        l_new = l_lists
+        again = density
+        for _ in range(SMOOTHING_PASSES):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ratio = np.sqrt(state.reference_mass_density[idx] / again)
+            l_next = np.minimum(state.reference_smoothing_length[idx] * np.clip(ratio, low, high), cap)
+            if not np.isfinite(l_next).all():
+                break
+            l_new = l_next
+            again = mass_density_summation(x, y, mass, l_new, idx.size, offsets, neighbours, self.kind)
+        return l_new, again, 0.5 * l_min
+
     def _prepare(self, state: ParticleState) -> Workspace:
         """Working arrays at the current positions (from the cache when still valid)."""
         if self._cache_valid(state):
@@ -252,6 +281,10 @@ class DynamicsModel:
         search = l_all * (1.0 + self.neighbour_skin / self.support)
         offsets, neighbours = build_neighbours(x_all, y_all, search, n, self.kind)
         density = mass_density_summation(x_all, y_all, m_all, l_all, n, offsets, neighbours, self.kind)
+        l_min = float(sl.min()) if n else 0.0
+        if self.neighbour_skin > 0 and n:
+            l_all, density, l_min = self._iterate_smoothing(state, idx, x_all, y_all, m_all, l_all, density,
+                                                           offsets, neighbours, l_min)
         floe = state.floe_thickness[idx].copy()
         mean_thickness = density / p.ice_density
         floe = np.maximum(floe, mean_thickness)          # ridging rule: A <= 1
@@ -289,7 +322,7 @@ class DynamicsModel:
             cos_turn=self._cos_turn, sin_turn=self._sin_turn)
         self._cache = {"index": idx, "x": x.copy(), "y": y.copy(), "mass": mass.copy(),
                        "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
-                       "l_min": float(sl.min()) if n else 0.0}
+                       "l_lists": sl.copy(), "l_min": l_min}
         return work
 
     def refresh_derived(self, state: ParticleState) -> None:
@@ -324,8 +357,9 @@ class DynamicsModel:
         return {"steps_since_refresh": np.array([self._steps_since_refresh], np.int64),
                 "index": c["index"].copy(), "x": c["x"].copy(), "y": c["y"].copy(), "mass": c["mass"].copy(),
                 "floe_thickness": c["floe_thickness"].copy(), "x_built": c["x_built"].copy(),
-                "y_built": c["y_built"].copy(), "smoothing_length_built": work.smoothing_length[:n].copy(),
-                "mass_density": work.mass_density[:n].copy()}
+                "y_built": c["y_built"].copy(), "smoothing_length_lists": c["l_lists"].copy(),
+                "smoothing_length": work.smoothing_length[:n].copy(), "mass_density": work.mass_density[:n].copy(),
+                "l_min": np.array([c["l_min"]])}
 
     def restore_arrays(self, state: ParticleState, arrays: dict[str, np.ndarray]) -> None:
         """Continue from a checkpoint: ``state`` is the restored particle state, ``arrays``
@@ -339,23 +373,24 @@ class DynamicsModel:
         self._steps_since_refresh = 0
         if not arrays:
             return
-        names = ("steps_since_refresh", "index", "x", "y", "mass", "floe_thickness", "x_built", "y_built",
-                 "smoothing_length_built", "mass_density")
+        names = ("steps_since_refresh", "l_min", "index", "x", "y", "mass", "floe_thickness", "x_built", "y_built",
+                 "smoothing_length_lists", "smoothing_length", "mass_density")
         missing = [name for name in names if name not in arrays]
         if missing:
             raise StateError(f"dynamics checkpoint lacks {', '.join(missing)}")
         idx = np.asarray(arrays["index"], np.int64)
         n = idx.size
-        bad = [name for name in names[2:] if np.shape(arrays[name]) != (n,)]
-        if bad or np.shape(arrays["steps_since_refresh"]) != (1,) or (n and not 0 <= idx.min() <= idx.max() < state.n):
-            raise StateError(f"dynamics checkpoint arrays {bad or ['index', 'steps_since_refresh']} do not match "
-                             f"its {n} listed particles of {state.n}")
+        bad = [name for name in names[3:] if np.shape(arrays[name]) != (n,)]
+        bad += [name for name in names[:2] if np.shape(arrays[name]) != (1,)]
+        if bad or (n and not 0 <= idx.min() <= idx.max() < state.n):
+            raise StateError(f"dynamics checkpoint arrays {bad or ['index']} do not match its {n} listed "
+                             f"particles of {state.n}")
         if self.neighbour_skin <= 0 or n != state.n_alive or not state.alive[idx].all():
             return
         built = state.copy()
         built.x[idx] = arrays["x_built"]
         built.y[idx] = arrays["y_built"]
-        built.smoothing_length[idx] = arrays["smoothing_length_built"]
+        built.smoothing_length[idx] = arrays["smoothing_length_lists"]
         built.mass[idx] = arrays["mass"]
         built.floe_thickness[idx] = arrays["floe_thickness"]
         work = self._prepare(built)
@@ -363,15 +398,18 @@ class DynamicsModel:
         if not np.array_equal(c["index"], idx):
             self._cache = None
             return
-        # the workspace as the last step left it: positions, density and (ridged) floe
-        # thickness of the last refresh; concentration and strength are unused by free drift
+        # the workspace as the last step left it: positions, and the smoothing length, density
+        # and (ridged) floe thickness of the last refresh; concentration and strength are
+        # unused by free drift
         c.update(x=np.array(arrays["x"], np.float64), y=np.array(arrays["y"], np.float64),
                  mass=np.array(arrays["mass"], np.float64),
                  floe_thickness=np.array(arrays["floe_thickness"], np.float64))
         work.x[:n] = c["x"]
         work.y[:n] = c["y"]
         work.mass_density[:n] = arrays["mass_density"]
+        work.smoothing_length[:n] = arrays["smoothing_length"]
         work.floe_thickness[:] = c["floe_thickness"]
+        c["l_min"] = float(arrays["l_min"][0])
         self._steps_since_refresh = int(arrays["steps_since_refresh"][0])
 
     def strain_rates(self, state: ParticleState) -> tuple[np.ndarray, np.ndarray]:

@@ -105,47 +105,57 @@ def neighbour_build(quick: bool) -> dict:
     return out
 
 
-@benchmark("solver-free-drift-96h")
-def free_drift_96h(quick: bool) -> dict:
-    """96 h of free drift of 100,000 particles at dt = 60 s, forcing arrays given:
-    derived fields every step (interval 1) and hourly (interval 60, refreshed for
-    output with ``refresh_derived``), with the largest difference between the two."""
+def _threads() -> dict:
+    import numba
+
+    return {"threading_layer": numba.threading_layer(), "threads": numba.get_num_threads()}
+
+
+def _free_drift_run(interval: int, steps: int):
+    """99,856 particles of free drift with per-particle winds for ``steps`` steps of 60 s
+    (density every ``interval`` steps, refreshed for output at the end)."""
     from solver.model import DynamicsModel
     from solver.params import IceParams
     from solver.rheology import make_rheology
     from forecast.verify.dynamics_common import lattice_state, uniform_forcing
 
-    n_side = 316
-    hours = 2.0 if quick else 96.0
-    steps = int(hours * 60)
-    out = {"steps": steps}
+    state = lattice_state(316, 316, 2000.0, 0.3, concentration=0.8, lat=40.0)
+    rng = np.random.default_rng(9)
+    forcing = uniform_forcing(state.n, u_air=rng.normal(5, 2, state.n), v_air=rng.normal(-3, 2, state.n),
+                              u_water=0.2, v_water=0.0)
+    model = DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=interval)
+    model.initialise(state)
+    model.step(state, forcing, 60.0)
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    for _ in range(steps):
+        model.step(state, forcing, 60.0)
+    model.refresh_derived(state)
+    elapsed = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    return state, {
+        "particles": state.n, "steps": steps, "seconds": round(elapsed, 2), "cpu_seconds": round(cpu, 2),
+        "load_average": _load(), "cpu_ms_per_step": round(cpu / steps * 1e3, 3),
+        "projected_96h_cpu_seconds": round(cpu / steps * 5760, 1), "ms_per_step": round(elapsed / steps * 1e3, 3),
+        "projected_96h_seconds": round(elapsed / steps * 5760, 1), **_threads()}
+
+
+@benchmark("solver-free-drift-96h")
+def free_drift_96h(quick: bool) -> dict:
+    """96 h of free drift of 100,000 particles at dt = 60 s, forcing arrays given.
+    Two hours with the derived fields every step (interval 1) and hourly (interval 60,
+    refreshed for output with ``refresh_derived``), with the largest difference between
+    the two; without --quick also the whole 96 h (5760 steps) at the hourly interval."""
+    out = {}
     finals = {}
     for interval in (1, 60):
-        state = lattice_state(n_side, n_side, 2000.0, 0.3, concentration=0.8, lat=40.0)
-        rng = np.random.default_rng(9)
-        forcing = uniform_forcing(state.n, u_air=rng.normal(5, 2, state.n), v_air=rng.normal(-3, 2, state.n),
-                                  u_water=0.2, v_water=0.0)
-        model = DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=interval)
-        model.initialise(state)
-        model.step(state, forcing, 60.0)
-        t0 = time.perf_counter()
-        c0 = time.process_time()
-        for _ in range(steps):
-            model.step(state, forcing, 60.0)
-        model.refresh_derived(state)
-        elapsed = time.perf_counter() - t0
-        cpu = time.process_time() - c0
-        finals[interval] = state
-        out[f"interval_{interval}"] = {
-            "particles": state.n, "seconds": round(elapsed, 2), "cpu_seconds": round(cpu, 2),
-            "load_average": _load(), "cpu_ms_per_step": round(cpu / steps * 1e3, 3),
-            "projected_96h_cpu_seconds": round(cpu / steps * 5760, 1),
-            "ms_per_step": round(elapsed / steps * 1e3, 3),
-            "projected_96h_seconds": round(elapsed / steps * 5760, 1)}
+        finals[interval], out[f"interval_{interval}_2h"] = _free_drift_run(interval, 120)
     every, hourly = finals[1], finals[60]
     out["max_position_difference_m"] = float(np.max(np.hypot(every.x - hourly.x, every.y - hourly.y)))
     out["max_relative_density_difference"] = float(
         np.max(np.abs(every.mass_density - hourly.mass_density) / every.mass_density))
+    if not quick:
+        _, out["interval_60_96h"] = _free_drift_run(60, 5760)
     return out
 
 

@@ -146,20 +146,18 @@ def test_fused_step_hands_substeps_to_the_general_step(monkeypatch):
     assert d.substeps > 1 and any("substeps" in w for w in d.warnings)
 
 
-@pytest.mark.parametrize("interval", [1, 7])
-def test_checkpoint_continues_bit_identically(monkeypatch, interval):
-    """Stop after 9 steps (between refreshes for interval 7, after a change of mass
-    outside the model), restore into a fresh model, go on: the same to the bit as the
-    uninterrupted run."""
-    def outside_change(state, step):
-        if step == 8:
-            state.mass[::5] *= 0.999     # e.g. a thermodynamic step: forces a refresh
-
+@pytest.mark.parametrize("interval, change_step", [(1, 8), (7, 8), (7, 3)])
+def test_checkpoint_continues_bit_identically(monkeypatch, interval, change_step):
+    """Stop after 9 steps, restore into a fresh model, go on: the same to the bit as the
+    uninterrupted run. The mass changes outside the model (as in a thermodynamic step)
+    after step ``change_step``: just before the checkpoint (the restored model must see
+    the change and refresh) or earlier (the checkpoint falls between refreshes)."""
     state, forcing = _case()
     model, _ = _run(state, forcing, 0, True, monkeypatch, derived_interval=interval)
     for step in range(9):
         model.step(state, forcing, 60.0)
-        outside_change(state, step)
+        if step == change_step:
+            state.mass[::5] *= 0.999
     saved_state = state.copy()
     saved = model.checkpoint_arrays()
     for step in range(9, 30):
@@ -173,8 +171,8 @@ def test_checkpoint_continues_bit_identically(monkeypatch, interval):
         again.step(restored, forcing, 60.0)
     for name, value in state.arrays().items():
         assert np.array_equal(value, getattr(restored, name), equal_nan=True), name
-    # a fresh model without the arrays rebuilds and refreshes at once: not the same schedule
-    if interval > 1:
+    if change_step < 8:
+        # without the arrays a fresh model rebuilds and refreshes at once, off the schedule
         plain = saved_state.copy()
         fresh = DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=interval)
         fresh.restore_arrays(plain, {})
