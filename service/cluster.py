@@ -125,8 +125,10 @@ def _serve(config: dict) -> int:
 
     from forecast.ensemble.runner import WORKER_ENV
 
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # A plain flag: a handler that takes a lock (threading.Event.set) would deadlock with
+    # the main thread waiting on that same lock when the signal arrives.
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, _frame: stopping.append(signum))
     # The service reads one line from the pipe on fd 1 and then stops reading: everything
     # else this process and its workers write to stdout goes to stderr (the service log).
     announce = os.fdopen(os.dup(1), "w")
@@ -140,9 +142,8 @@ def _serve(config: dict) -> int:
     try:
         announce.write(f"{READY}{cluster.scheduler_address}\n")
         announce.close()
-        while not stop.wait(1.0):
-            if os.getppid() != int(config["parent_pid"]):
-                break
+        while not stopping and os.getppid() == int(config["parent_pid"]):
+            time.sleep(1.0)
     finally:
         cluster.close(timeout=20)
     return 0

@@ -202,3 +202,18 @@ def test_schedules_take_ensemble_scenes(server):
     assert answer.status_code == 201, answer.text
     assert answer.json()["scene"]["ensemble"]["members"] == 3
     assert client.delete("/v1/schedules/ens-yearly").status_code in (200, 204)
+
+
+def test_the_cluster_dies_with_the_service(server, finished):
+    """Last in the module: SIGKILL the service; its cluster process (parent-death signal)
+    closes its worker processes and exits."""
+    import psutil
+
+    service = psutil.Process(server.process.pid)
+    clusters = [p for p in service.children() if "service.cluster" in " ".join(p.cmdline())]
+    assert len(clusters) == 1, [p.cmdline() for p in service.children()]
+    family = [clusters[0]] + clusters[0].children(recursive=True)
+    assert len(family) >= 3   # the cluster process and its 2 worker processes
+    server.kill()
+    gone, alive = psutil.wait_procs(family, timeout=40.0)   # close(timeout=20) and the nannies' own grace
+    assert not alive, [p.cmdline() for p in alive]
