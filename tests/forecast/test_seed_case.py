@@ -3,10 +3,12 @@
 The sample scene samples/liaodong_1999/scene.toml runs as is, shortened by an overlay
 to SEED_HOURS (default 12.5 h, about one M2 cycle, a CI-sized run; the full 96 h is the bench-marked test at
 the end). What the paper reports, and what is asserted:
-- the ice drifts south/south-west (the centroid's bearing lies between 180 and 270 deg);
+- the ice drifts south/south-west (the centroid's bearing lies between 168.75 and 236.25 deg,
+  compass points S to SW; docs/seed-case.md item 5);
 - mean thickness and mean concentration decrease;
 - the mean velocity reverses with the tide (the along-axis component changes sign);
-- free drift (no internal stress) has a less uniform velocity field and more divergence;
+- free drift (no internal stress) has a less uniform velocity field (asserted) and more divergence
+  (a strict expected failure: not reproduced, docs/seed-case.md item 3);
 - the covered area grows to about 1.5 times in 96 h (full-length test).
 """
 from __future__ import annotations
@@ -98,10 +100,14 @@ def test_free_drift_velocity_is_less_uniform(vp_run, free_drift_run):
     assert _velocity_spread(fd_out / "particles.nc") > _velocity_spread(vp_out / "particles.nc")
 
 
-@pytest.mark.xfail(strict=True, reason="the viscous-plastic patch spreads more than the free-drift one: shear "
-                                       "gives compressive stress (the yield ellipse is centred at -P/2) that the "
-                                       "SPH sum turns into an outward push at the free edge; free drift in the "
-                                       "near-uniform forcing stays compact (docs/seed-case.md, item 3)")
+@pytest.mark.xfail(strict=True, reason="not reproduced, and not a numerical artefact: the viscous-plastic patch "
+                                       "spreads by the same 1.35-1.37 (position-covariance area, 96 h) at 49, 225 "
+                                       "and 841 particles and at a 100x tighter mEVP tolerance; its traction-free "
+                                       "edge dilates as it shears (normal flow on the yield ellipse) and the tide's "
+                                       "alternating shear ratchets it open, while free drift undoes each tidal half "
+                                       "cycle (its patch divergence has a larger rms, 1.5e-6 1/s, but a mean of only "
+                                       "1e-7 1/s) and the sample's forcing has no steady divergence (docs/seed-case.md, "
+                                       "item 3; bench seed-free-edge; verify case dynamics-free-edge)")
 def test_free_drift_diverges_more_than_viscous_plastic(vp_run, free_drift_run):
     _, vp = vp_run
     _, fd = free_drift_run
