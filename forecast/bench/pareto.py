@@ -264,19 +264,22 @@ MEHLMANN_VARIANTS = (
     ("dt 600 s", {"dt": 600.0}),
     ("dt 3600 s", {"dt": 3600.0}),
     ("mEVP tol 1e-4", {"tolerance": 1e-4}),
+    ("mEVP tol 1e-6", {"tolerance": 1e-6}),
     ("mEVP 100 it", {"max_iterations": 100}),
     ("EVP 120", {"method": "evp"}),
     ("Wendland", {"kernel": "wendland"}),
-    ("gradient corr.", {"gradient_correction": True}),
+    ("no gradient corr.", {"gradient_correction": False}),
+    ("previous default (no gc, tol 1e-6)", {"gradient_correction": False, "tolerance": 1e-6}),
     ("free drift", {"method": "free-drift"}),
 )
 
 
-def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, tolerance: float = 1e-6,
+def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, tolerance: float = 1e-5,
                          max_iterations: int = 500, method: str = "mevp", kernel: str = "gaussian",
-                         gradient_correction: bool = False) -> dict:
+                         gradient_correction: bool = True) -> dict:
     """The Mehlmann box (forecast.verify.dynamics_mehlmann) with one configuration; returns
-    the particles' end state and the process CPU time of the stepping."""
+    the particles' end state and the process CPU time of the stepping. The defaults are
+    the scene defaults of forecast/scene.py (tolerance 1e-5 m/s, gradient correction)."""
     from forecast.verify.dynamics_common import lattice_state, uniform_forcing
     from forecast.verify.dynamics_mehlmann import BOX, mehlmann_params, mehlmann_wind
     from solver.model import DynamicsModel
