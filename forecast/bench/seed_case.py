@@ -135,7 +135,42 @@ def seed_free_edge(quick: bool) -> dict:
     return results
 
 
+def free_edge_figure(path: Path) -> None:
+    """The idealised free patch of forecast/verify/dynamics_free_edge.py: area against
+    time under a steady simple shear and under the oscillating tidal shear, viscous-plastic
+    at 7 x 7 and 14 x 14 particles over the same ice, and free drift."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from forecast.verify.dynamics_free_edge import M2_PERIOD, run_patch
+
+    fig = Figure(figsize=(8.0, 5.5), dpi=110)
+    FigureCanvasAgg(fig)
+    cases = (("shear", 24.0, "steady simple-shear current, 0.05 m/s across 12 km"),
+             ("tidal-shear", 2 * M2_PERIOD / 3600, "M2 current 0.6 m/s along 30 deg, +0.048 m/s across 12 km"))
+    for i, (kind, hours, title) in enumerate(cases):
+        ax = fig.add_subplot(2, 1, i + 1)
+        for n, rheology, style in ((7, "viscous-plastic", "-"), (14, "viscous-plastic", "--"), (7, "free-drift", "-")):
+            series: list = []
+            run_patch(n, rheology, kind, hours, series=series)
+            t, a = np.array(series).T
+            ax.plot(t, a, style, lw=1.3, label=f"{rheology}, {n} x {n}")
+        ax.set_title(title, fontsize=8)
+        ax.set_ylabel("patch area / initial (1)", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    ax.set_xlabel("hours since the start")
+    fig.suptitle("A free 12 km patch (h 0.35 m, A 0.95, P0 1e4 N/m2): viscous-plastic dilation at the free edge",
+                 fontsize=9)
+    fig.subplots_adjust(hspace=0.4)
+    fig.savefig(path, format="png", metadata={"Software": None})
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        raise SystemExit("usage: python -m forecast.bench.seed_case VP_RUN FREE_DRIFT_RUN OUT.png")
-    comparison_figure(Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]))
+    if len(sys.argv) == 3 and sys.argv[1] == "--free-edge":
+        free_edge_figure(Path(sys.argv[2]))
+    elif len(sys.argv) == 4:
+        comparison_figure(Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]))
+    else:
+        raise SystemExit("usage: python -m forecast.bench.seed_case VP_RUN FREE_DRIFT_RUN OUT.png\n"
+                         "       python -m forecast.bench.seed_case --free-edge OUT.png")

@@ -86,14 +86,17 @@ def forcing_at(kind: str, state, t: float):
                            dudt_water=amp * omega * c * math.sin(AXIS), dvdt_water=amp * omega * c * math.cos(AXIS))
 
 
-def run_patch(n: int, rheology: str, kind: str, hours: float, tolerance: float = 1e-6):
-    """Run the patch; returns (final area / initial area, final state)."""
+def run_patch(n: int, rheology: str, kind: str, hours: float, tolerance: float = 1e-6, series: list | None = None):
+    """Run the patch; returns (final area / initial area, final state). ``series``, when
+    given, receives (hours, area / initial area) every 10 steps."""
     state = patch(n)
     options = {"tolerance": tolerance, "max_iterations": 5000} if rheology == "viscous-plastic" else {}
     model = DynamicsModel(IceParams(), make_rheology(rheology, **options))
     model.initialise(state)
     start = patch_area(state)
     for i in range(int(round(hours * 3600 / DT))):
+        if series is not None and i % 10 == 0:
+            series.append((i * DT / 3600, patch_area(state) / start))
         model.step(state, forcing_at(kind, state, (i + 0.5) * DT), DT)
     return patch_area(state) / start, state
 
