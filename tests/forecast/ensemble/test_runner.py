@@ -203,12 +203,36 @@ def test_a_refused_member_stops_the_run_and_cancel_is_polled(cluster):
     futures = {client.submit(_refused, pure=False): 3}
     with pytest.raises(UserError, match="ensemble member 3: the dynamics step became unstable"):
         _gather(client, futures, None, None, lambda m, status, info: seen.append((m, status)))
-    assert seen == [(3, "failed")]
+    # "running" too when a poll caught the member on its worker
+    assert seen[-1] == (3, "failed") and set(seen[:-1]) <= {(3, "running")}
     futures = {client.submit(_slow, pure=False): 0}
     started = time.monotonic()
     with pytest.raises(Cancelled):
         _gather(client, futures, None, lambda: time.monotonic() - started > 1.5, None)
     assert time.monotonic() - started < 10.0   # polled about every second, not at the member's end
+
+
+def _member_after(seconds: float, member: int):
+    from forecast.ensemble.member import MemberResult
+
+    time.sleep(seconds)
+    empty = np.zeros((1, 1))
+    return MemberResult(member, np.zeros(1), np.zeros(1), np.zeros(1), empty, empty.astype(bool), {},
+                        wall_s=seconds, host="worker-host")
+
+
+def test_members_are_reported_running_while_a_worker_executes_them(cluster):
+    from forecast.ensemble.runner import _gather
+
+    client = cluster[1]
+    seen = []
+    # member 1 computes for 3 s: several one-second polls see it executing on its worker
+    futures = {client.submit(_member_after, 3.0, 1, pure=False): 1}
+    results = _gather(client, futures, None, None, lambda m, status, info: seen.append((m, status, info)))
+    assert [r.member for r in results] == [1]
+    assert [(m, status) for m, status, _ in seen] == [(1, "running"), (1, "done")]
+    assert seen[0][2]["worker"] in client.scheduler_info()["workers"]
+    assert seen[1][2] == {"wall_s": 3.0, "host": "worker-host"}
 
 
 @pytest.fixture(scope="module")
