@@ -8,9 +8,11 @@ All runs are the seed case (samples/liaodong_1999) through ``forecast.pipeline.r
   N/m2 per m, the stress bound about 5e-4 m/s): automatic (runs as free drift) against
   the stress solver forced on (``numerics.free_drift_below_m_s = 0``); error of the
   first against the second in the pareto measures;
-- **mEVP step adaptation**: dt 600 s (where mEVP stops at its cap in the seed's compact
-  ice) with and without ``numerics.mevp_adapt_residual``, both against the dt 10 s
-  converged reference of the pareto benchmark;
+- **mEVP step adaptation**: dt 600 s with the iteration cap lowered to 20 (at the default
+  tolerance the seed's mEVP converges at every dt, at most 137 iterations at 600 s, so
+  the cap is what makes a step end unconverged), with and without
+  ``numerics.mevp_adapt_residual``, both against the dt 10 s converged reference of the
+  pareto benchmark;
 - **tides**: CPU time of one evaluation at the seed's 49 particles and at the Bohai
   scene's 54,701, by the point path and by the grid path (forecast.tides).
 """
@@ -82,9 +84,9 @@ def skips_benchmark(quick: bool) -> dict:
         "free_drift_cpu_s": round(auto["cost_s"], 4), "stress_solver_cpu_s": round(forced["cost_s"], 4),
         "speedup": forced["cost_s"] / auto["cost_s"] if auto["cost_s"] > 0 else None,
         "error_of_skip": _row(auto, forced)}
-    adapted, plain, ref = _pair(hours, ("numerics.dt_dynamics=600",),
-                                ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0"), REFERENCE_SETS)
-    result["mevp_adaptation_dt600"] = {"adapted": _row(adapted, ref), "not_adapted": _row(plain, ref),
+    capped = ("numerics.dt_dynamics=600", "numerics.mevp_max_iterations=20")
+    adapted, plain, ref = _pair(hours, capped, capped + ("numerics.mevp_adapt_residual=0",), REFERENCE_SETS)
+    result["mevp_adaptation_dt600_cap20"] = {"adapted": _row(adapted, ref), "not_adapted": _row(plain, ref),
                                        "reference_cpu_s": round(ref["cost_s"], 4)}
     result["tides"] = tides_timing(500 if quick else 2000)
     result["load_average_end"] = os.getloadavg()
