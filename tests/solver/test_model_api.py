@@ -123,3 +123,23 @@ def test_derived_interval_refresh_matches_every_step():
         DynamicsModel(IceParams(), make_rheology("viscous-plastic"), derived_interval=5)
     with pytest.raises(ValueError, match="derived_interval"):
         DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=0)
+
+
+@pytest.mark.parametrize("chosen, expected", [(None, "workqueue"), ("omp", "omp")])
+def test_threading_layer_default_respects_the_user(chosen, expected):
+    """Importing solver picks the workqueue layer (docs/bench/solver.md) unless
+    NUMBA_THREADING_LAYER chose one; the layer is the one the first kernel launch uses."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if chosen:
+        env["NUMBA_THREADING_LAYER"] = chosen
+    script = ("import numpy as np, numba, solver\n"
+              "from solver.sph import mass_density_summation\n"
+              "x = np.zeros(2); mass_density_summation(x, x, x + 1, x + 1, 2, np.zeros(3, np.int64), "
+              "np.zeros(0, np.int32), 0)\n"
+              "print(numba.config.THREADING_LAYER, numba.threading_layer())")
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [expected, expected]
