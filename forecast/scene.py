@@ -138,8 +138,9 @@ class Numerics(_Section):
         description="Run the viscous-plastic scene as free drift while internal stress can change velocities by "
                     "at most this, m/s (sqrt(2 max(P/l) / (rho_w C_w)); forecast/skips.py); 0: never.")
     mevp_adapt_residual: float = Field(
-        1e-4, ge=0.0, le=1.0,
-        description="Redo a step whose mEVP solve ends above this residual, m/s, as smaller substeps; 0: never.")
+        5e-5, ge=0.0, le=1.0,
+        description="Redo a step whose mEVP solve ends above this residual, m/s, with more iterations, then as "
+                    "substeps (5e-5: the seed case within 0.7% of its reference, docs/bench/pareto.md); 0: never.")
     max_step_splits: int = Field(3, ge=0, le=6, description="Most halvings of such a step (2^n substeps).")
     thermodynamics_model: Literal["zero-layer", "multi-layer"] = Field(
         "multi-layer", description="Column model: multi-layer conduction (seed eq. 1; the default, chosen in "

@@ -27,9 +27,9 @@ bound and the rheology always runs.
 
 **mEVP non-convergence adapted** (:class:`StepSplitter`). A viscous-plastic step whose
 mEVP solve ends at its iteration cap with a residual above
-``numerics.mevp_adapt_residual`` (default 1e-4 m/s: docs/bench/pareto.md measures that
-a tolerance of 1e-4 m/s keeps every error measure within 4 %; never below the scene's
-own tolerance) is undone and redone, first at the same dt with ``ITERATION_FACTOR``
+``numerics.mevp_adapt_residual`` (default 5e-5 m/s: docs/bench/pareto.md measures the
+seed case within 0.7 % of its reference at a tolerance of 5e-5 m/s and 7.4 % off at
+1e-4; never below the scene's own tolerance) is undone and redone, first at the same dt with ``ITERATION_FACTOR``
 times the cap, then as 2, 4, ... up to 2**``numerics.max_step_splits`` equal substeps
 with that cap, each with its forcing at its own middle (mEVP converges in fewer
 iterations at a smaller dt: its relaxation alpha grows as sqrt(dt)). If the finest

@@ -92,7 +92,7 @@ def test_the_verdict_is_re_evaluated(inputs_dir):
 
 
 def test_unconverged_mevp_steps_are_redone_and_closer_to_converged(inputs_dir):
-    """A cap of 10 iterations leaves mEVP above 1e-4 m/s in this compact ice: the adapted
+    """A cap of 10 iterations leaves mEVP above 5e-5 m/s in this compact ice: the adapted
     run redoes those steps (recorded) and ends nearer the converged run than the capped one."""
     capped, _ = _run(inputs_dir, "numerics.mevp_max_iterations=10", "numerics.max_step_splits=0",
                      "numerics.mevp_adapt_residual=0")
@@ -104,7 +104,7 @@ def test_unconverged_mevp_steps_are_redone_and_closer_to_converged(inputs_dir):
     assert converged.book.split_steps == 0
     error = {name: np.abs(np.hypot(m.state.x - converged.state.x, m.state.y - converged.state.y)).max()
              for name, m in (("capped", capped), ("adapted", adapted))}
-    # measured: 62 m capped against 6.1 m adapted after 30 min (docs/bench/pipeline.md); half is a wide margin
+    # measured: 61 m capped against 5.4 m adapted after 30 min (docs/bench/pipeline.md); half is a wide margin
     assert error["adapted"] < 0.5 * error["capped"]
 
 
