@@ -112,9 +112,10 @@ def free_edge_case(quick: bool) -> list[CaseResult]:
     spread = float(np.hypot(state.u - state.u.mean(), state.v - state.v.mean()).max())
     # mEVP stops on the increment between iterations, and its error is about alpha (here
     # ~3000 iterations of contraction 1 - 1/alpha) times that: ~3e-7 m/s of velocity
-    # difference at 1e-10 m/s (measured 4.2e-7), i.e. ~1e-6 of area in 2 h (measured 7.5e-7)
+    # difference at 1e-10 m/s (measured 4.2e-7), which changes the area by ~4e-7 an hour
+    # (measured 3.7e-7/h over 2 h and 3.8e-7/h over 6 h); allowed: 1e-6 an hour
     out.append(CaseResult.check("dynamics-free-edge", "uniform forcing, converged mEVP: |area ratio - 1|",
-                                rigid - 1.0, 5e-6,
+                                rigid - 1.0, 1e-6 * hours,
                                 f"{hours:g} h, 49 particles; at the default tolerance 1e-6 m/s: {loose - 1:.2e}"))
     out.append(CaseResult.check("dynamics-free-edge", "uniform forcing, converged mEVP: max |V - mean V| (m/s)",
                                 spread, 1e-6, "a rigid patch moves as one (the increment tolerance is 1e-10 m/s)"))

@@ -101,7 +101,7 @@ def test_free_drift_velocity_is_less_uniform(vp_run, free_drift_run):
 
 
 @pytest.mark.xfail(strict=True, reason="not reproduced, and not a numerical artefact: the viscous-plastic patch "
-                                       "spreads by the same 1.35-1.37 (position-covariance area, 96 h) at 49, 225 "
+                                       "spreads by the same 1.36-1.39 (position-covariance area, 96 h) at 49, 225 "
                                        "and 841 particles and at a 100x tighter mEVP tolerance; its traction-free "
                                        "edge dilates as it shears (normal flow on the yield ellipse) and the tide's "
                                        "alternating shear ratchets it open, while free drift undoes each tidal half "
