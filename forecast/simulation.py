@@ -15,6 +15,10 @@ One dynamics step (shared docs/architecture.md):
 3. rotation of east/north vectors onto the projection's x/y axes:
    (u_x, v_y) = R(alpha) (u_east, v_north), alpha = ``LocalProjection.vector_rotation``;
 4. the dynamics step, then a check that every active particle is finite.
+Around the solver (forecast.skips, recorded in run.json ``bookkeeping.skips``): the step
+runs as free drift while the stress bound says internal stress cannot matter, and a
+viscous-plastic step whose mEVP solve ended unconverged is undone and redone with more
+iterations, then as substeps.
 """
 from __future__ import annotations
 
