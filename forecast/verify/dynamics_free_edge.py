@@ -15,7 +15,9 @@ A = 0.95, P0 = 1e4 N/m2, no coast, three forcings:
    1e-6 m/s is a strain rate comparable to Delta_min, so P_r = P Delta / Delta_min is a
    sizeable fraction of P and the patch spreads by 1.0 % (7 x 7) to 1.7 % (14 x 14) a
    day (docs/seed-case.md). That is an iteration error that vanishes
-   with the tolerance, reported here beside the converged invariant.
+   with the tolerance, reported here beside the converged invariant, and that the
+   viscous-plastic option ``uniform_alpha`` (one alpha for all particles) removes at
+   the default tolerance.
 2. **A steady simple-shear current** u_w = gamma (y - y_c), gamma = 0.05 m/s over 12 km.
    Free drift shears the patch without changing its area (simple shear preserves area;
    the spin-up from rest leaves about 1.4 % in 24 h). Viscous-plastic ice dilates: a
@@ -86,11 +88,14 @@ def forcing_at(kind: str, state, t: float):
                            dudt_water=amp * omega * c * math.sin(AXIS), dvdt_water=amp * omega * c * math.cos(AXIS))
 
 
-def run_patch(n: int, rheology: str, kind: str, hours: float, tolerance: float = 1e-6, series: list | None = None):
+def run_patch(n: int, rheology: str, kind: str, hours: float, tolerance: float = 1e-6, series: list | None = None,
+              uniform_alpha: bool = False):
     """Run the patch; returns (final area / initial area, final state). ``series``, when
-    given, receives (hours, area / initial area) every 10 steps."""
+    given, receives (hours, area / initial area) every 10 steps; ``uniform_alpha`` is the
+    viscous-plastic option of that name."""
     state = patch(n)
-    options = {"tolerance": tolerance, "max_iterations": 5000} if rheology == "viscous-plastic" else {}
+    options = ({"tolerance": tolerance, "max_iterations": 5000, "uniform_alpha": uniform_alpha}
+               if rheology == "viscous-plastic" else {})
     model = DynamicsModel(IceParams(), make_rheology(rheology, **options))
     model.initialise(state)
     start = patch_area(state)
@@ -119,6 +124,13 @@ def free_edge_case(quick: bool) -> list[CaseResult]:
                                 f"{hours:g} h, 49 particles; at the default tolerance 1e-6 m/s: {loose - 1:.2e}"))
     out.append(CaseResult.check("dynamics-free-edge", "uniform forcing, converged mEVP: max |V - mean V| (m/s)",
                                 spread, 1e-6, "a rigid patch moves as one (the increment tolerance is 1e-10 m/s)"))
+    same, state = run_patch(7, "viscous-plastic", "uniform", hours, uniform_alpha=True)
+    spread = float(np.hypot(state.u - state.u.mean(), state.v - state.v.mean()).max())
+    # one alpha for all: every particle computes the same numbers, so the patch stays rigid
+    # at the default tolerance; only the rounding of x + dt u at different x remains
+    # (1e-16 of 6 km per step), far below 1e-12 of the area
+    out.append(CaseResult.check("dynamics-free-edge", "uniform forcing, uniform alpha, tolerance 1e-6: |area ratio - 1|",
+                                same - 1.0, 1e-12, f"velocity spread {spread:.1e} m/s"))
     shear_hours = 24.0
     fd, _ = run_patch(7, "free-drift", "shear", shear_hours)
     vp7, _ = run_patch(7, "viscous-plastic", "shear", shear_hours)

@@ -61,6 +61,21 @@ def viscous_plastic_stress(gxx, gxy, gyx, gyy, strength, ecc_inv2, delta_min, ci
     return 2.0 * eta * e11 + trace, 2.0 * eta * e22 + trace, 2.0 * eta * e12, zeta
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q11, q22, q12):
+    """sigma^{p+1} = sigma^p + (sigma(V^p) - sigma^p) / alpha at particle k, and q = sigma / M^2."""
+    n11 = s11[k] + (t11 - s11[k]) * inv_alpha
+    n22 = s22[k] + (t22 - s22[k]) * inv_alpha
+    n12 = s12[k] + (t12 - s12[k]) * inv_alpha
+    s11[k] = n11
+    s22[k] = n22
+    s12[k] = n12
+    inv_sq = inv_density * inv_density
+    q11[k] = n11 * inv_sq
+    q22[k] = n22 * inv_sq
+    q12[k] = n12 * inv_sq
+
+
 @njit(cache=True, parallel=True, fastmath=True)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12, q11, q22, q12,
@@ -69,13 +84,18 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
                       ghost_parent, ghost_reflection,
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
-                      min_iterations, max_iterations, tolerance, history, relaxation):
+                      min_iterations, max_iterations, tolerance, history, relaxation, uniform_alpha=False):
     """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms residual m/s).
 
     history[p] receives the rms velocity increment of iteration p; relaxation[k]
-    receives the last alpha_k (mEVP/EVP) for diagnostics.
+    receives the last alpha_k (mEVP/EVP) for diagnostics. ``uniform_alpha`` (mEVP
+    only): every particle relaxes with the largest alpha_k of the iteration.
     """
     n_ghost = ghost_parent.shape[0]
+    common = uniform_alpha and method == MEVP
+    target11 = np.empty(n_real if common else 0)
+    target22 = np.empty(n_real if common else 0)
+    target12 = np.empty(n_real if common else 0)
     if method == EVP:
         sub_dt = dt / max_iterations
     else:
@@ -98,17 +118,18 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
             else:
                 alpha = 1.0
             relaxation[k] = alpha
-            inv_alpha = 1.0 / alpha
-            n11 = s11[k] + (t11 - s11[k]) * inv_alpha
-            n22 = s22[k] + (t22 - s22[k]) * inv_alpha
-            n12 = s12[k] + (t12 - s12[k]) * inv_alpha
-            s11[k] = n11
-            s22[k] = n22
-            s12[k] = n12
-            inv_sq = inv_density * inv_density
-            q11[k] = n11 * inv_sq
-            q22[k] = n22 * inv_sq
-            q12[k] = n12 * inv_sq
+            if common:
+                target11[k] = t11
+                target22[k] = t22
+                target12[k] = t12
+            else:
+                _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density, s11, s22, s12, q11, q22, q12)
+        if common and n_real > 0:
+            largest = relaxation[:n_real].max()
+            for k in prange(n_real):
+                relaxation[k] = largest
+                _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, 1.0 / mass_density[k],
+                              s11, s22, s12, q11, q22, q12)
         for g_i in range(n_ghost):
             p = ghost_parent[g_i]
             a = ghost_reflection[g_i, 0]
@@ -207,6 +228,12 @@ class ViscousPlastic:
         "explicit" method may run (0.9).
     check_stability: refuse the explicit method above its limit (True; False only for
         the stability benchmark, which shows the blow-up).
+    uniform_alpha: mEVP only: every particle relaxes with the largest alpha_k of the
+        iteration instead of its own (False). Ice that moves rigidly then stays rigid
+        at any tolerance: with local alpha_k the iterates of strong and weak particles
+        differ by up to alpha times the tolerance, strain rates of order Delta_min at
+        2 km, and a free patch under uniform forcing spreads by about 1 % a day at
+        1e-6 m/s (docs/solver.md, "Free edges"). Costs more iterations where alpha varies.
     """
 
     method: str = "mevp"
@@ -220,6 +247,7 @@ class ViscousPlastic:
     stiffness: float = 4.0
     explicit_safety: float = 0.9
     check_stability: bool = True
+    uniform_alpha: bool = False
 
     name = "viscous-plastic"
     needs_stress = True
@@ -275,7 +303,7 @@ class ViscousPlastic:
             work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection,
             params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
             self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, self.tolerance, history, relaxation)
+            int(self.min_iterations), iterations, self.tolerance, history, relaxation, bool(self.uniform_alpha))
         if code == MEVP and residual >= self.tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
                             f"above tolerance {self.tolerance:g} m/s")
