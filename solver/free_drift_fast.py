@@ -257,7 +257,9 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
     arrays = _forcing_arrays(p.tilt, forcing, state.n)
     if arrays is None:
         return None
-    scratch = c.setdefault("fused", {"lat": np.full(n, np.nan), "coriolis": np.zeros(n), "next": np.empty((4, n))})
+    if "fused" not in c:     # per-list scratch: Coriolis cache and the pass's output rows
+        c["fused"] = {"lat": np.full(n, np.nan), "coriolis": np.zeros(n), "next": np.empty((4, n))}
+    scratch = c["fused"]
     nxt = scratch["next"]
     work = c["work"]
     box = model.boundaries.open_boundary

@@ -30,7 +30,7 @@ from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .momentum import explicit_acceleration
-from .neighbours import build_neighbours, spatial_order
+from .neighbours import LARGE_FACTOR, build_neighbours, spatial_order
 from .params import IceParams
 from .sph import gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
 from .state import ParticleState
@@ -266,8 +266,12 @@ class DynamicsModel:
         p = self.params
         idx = np.flatnonzero(state.alive)
         if idx.size:
-            lmax = float(state.smoothing_length[idx].max())
-            idx = idx[spatial_order(state.x[idx], state.y[idx], self.support * lmax)]
+            # cells of the search's small-l grid (solver.neighbours.build_neighbours): a few
+            # particles with a large l do not coarsen the memory order of the rest
+            sl_alive = state.smoothing_length[idx]
+            lcell = min(float(sl_alive.max()),
+                        LARGE_FACTOR * float(np.median(sl_alive[::max(1, sl_alive.size // 4096)])))
+            idx = idx[spatial_order(state.x[idx], state.y[idx], self.support * lcell)]
         n = idx.size
         x = state.x[idx]
         y = state.y[idx]

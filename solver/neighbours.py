@@ -132,10 +132,68 @@ def _fill(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy,
                         p += 1
 
 
+LARGE_FACTOR = 2.0   # a smoothing length above this many times the median is "large"
+
+
+@njit(cache=True, parallel=True)
+def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s,
+                     large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split, l_max,
+                     offsets, neighbours, fill):
+    """Count (fill False) or write (fill True) the lists of the first n_query points
+    against two cell grids: ``small`` points (l <= l_split) in cells of s l_split and
+    ``large`` ones in cells of s l_max. A query k reaches the cells within
+    s (l_k + l_split) / 2 on the first grid and s (l_k + l_max) / 2 on the second, the
+    largest pair radius s l_kj either can hold."""
+    counts = np.zeros(n_query, np.int64)
+    for k in prange(n_query):
+        xk = x[k]
+        yk = y[k]
+        lk = l[k]
+        c = 0
+        p = offsets[k] if fill else 0
+        for grid in range(2):
+            if grid == 0:
+                members, order, start, gx0, gy0, size, ncx, ncy = small, order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s
+                reach_len = support_radius(0.5 * (lk + l_split), kind)
+            else:
+                members, order, start, gx0, gy0, size, ncx, ncy = large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b
+                reach_len = support_radius(0.5 * (lk + l_max), kind)
+            if members.shape[0] == 0:
+                continue
+            reach = int(math.ceil(reach_len / size))
+            cx = int(math.floor((xk - gx0) / size))
+            cy = int(math.floor((yk - gy0) / size))
+            for jy in range(max(cy - reach, 0), min(cy + reach + 1, ncy)):
+                for jx in range(max(cx - reach, 0), min(cx + reach + 1, ncx)):
+                    cell = jy * ncx + jx
+                    for s in range(start[cell], start[cell + 1]):
+                        j = members[order[s]]
+                        if j == k:
+                            continue
+                        dx = xk - x[j]
+                        dy = yk - y[j]
+                        radius = support_radius(0.5 * (lk + l[j]), kind)
+                        if dx * dx + dy * dy < radius * radius:
+                            if fill:
+                                neighbours[p] = j
+                                p += 1
+                            c += 1
+        counts[k] = c
+    return counts
+
+
 @njit(cache=True)
 def build_neighbours(x, y, smoothing_length, n_query, kind):
     """Neighbour lists (offsets int64[n_query+1], neighbours int32[...]) of the first
-    n_query points among all points (x, y), m; smoothing_length in m."""
+    n_query points among all points (x, y), m; smoothing_length in m.
+
+    One grid of cells s max(l) wide when l varies by less than LARGE_FACTOR over its
+    median; otherwise two, so that a few particles with a large l (thin ice at a
+    diverging edge, up to 4 l0) do not widen every particle's search: the others sit
+    in cells of s (LARGE_FACTOR median l; the median of a strided sample), the large
+    ones in cells of s max(l), and
+    each query searches both as far as its largest possible pair radius reaches.
+    """
     n = x.shape[0]
     if n == 0 or n_query == 0:
         return np.zeros(n_query + 1, np.int64), np.zeros(0, np.int32)
@@ -143,15 +201,34 @@ def build_neighbours(x, y, smoothing_length, n_query, kind):
     for i in range(n):
         if smoothing_length[i] > lmax:
             lmax = smoothing_length[i]
-    cell = support_radius(lmax, kind)
-    order, cell_start, xmin, ymin, size, ncx, ncy = cell_sort(x, y, cell)
-    counts = _count(x, y, smoothing_length, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy)
+    # the median of at most ~4096 evenly strided points: a full median of 1e6 points costs
+    # as much as a tenth of the search
+    l_split = LARGE_FACTOR * np.median(smoothing_length[::max(1, n // 4096)])
     offsets = np.zeros(n_query + 1, np.int64)
+    if lmax <= l_split:
+        cell = support_radius(lmax, kind)
+        order, cell_start, xmin, ymin, size, ncx, ncy = cell_sort(x, y, cell)
+        counts = _count(x, y, smoothing_length, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy)
+        for k in range(n_query):
+            offsets[k + 1] = offsets[k] + counts[k]
+        neighbours = np.empty(offsets[n_query], np.int32)
+        _fill(x, y, smoothing_length, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy,
+              offsets, neighbours)
+        return offsets, neighbours
+    small = np.flatnonzero(smoothing_length <= l_split)
+    large = np.flatnonzero(smoothing_length > l_split)
+    order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s = cell_sort(x[small], y[small], support_radius(l_split, kind))
+    order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b = cell_sort(x[large], y[large], support_radius(lmax, kind))
+    none = np.zeros(0, np.int32)
+    counts = _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, size_s,
+                              ncx_s, ncy_s, large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split,
+                              lmax, offsets, none, False)
     for k in range(n_query):
         offsets[k + 1] = offsets[k] + counts[k]
     neighbours = np.empty(offsets[n_query], np.int32)
-    _fill(x, y, smoothing_length, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy,
-          offsets, neighbours)
+    _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, size_s, ncx_s,
+                     ncy_s, large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split, lmax, offsets,
+                     neighbours, True)
     return offsets, neighbours
 
 

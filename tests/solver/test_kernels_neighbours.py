@@ -40,3 +40,25 @@ def test_neighbours_match_brute_force_with_variable_smoothing(kind, support):
         expected = set(np.flatnonzero((r < support * 0.5 * (l[k] + l)) & (np.arange(n) != k)))
         got = set(neighbours[offsets[k]:offsets[k + 1]].tolist())
         assert got == expected
+
+
+@pytest.mark.parametrize("kind, support", [(GAUSSIAN, 3.0), (WENDLAND, 2.0)])
+def test_neighbours_match_brute_force_with_a_few_large_smoothing_lengths(kind, support):
+    """The two-grid search (some l above twice the median, as at a diverging edge where
+    l grows to 4 l0): every pair within s l_kj is found, from both sides."""
+    rng = np.random.default_rng(2)
+    n = 900
+    x = rng.uniform(0, 60000, n)
+    y = rng.uniform(0, 40000, n)
+    l = rng.uniform(800, 1200, n)
+    edge = x > 52000.0
+    l[edge] = rng.uniform(2500, 4800, np.count_nonzero(edge))   # large, clustered at one side
+    l[5] = 6000.0                                                 # and one far inside
+    n_query = 800
+    offsets, neighbours = build_neighbours(x, y, l, n_query, kind)
+    assert l.max() > 2 * np.median(l)
+    for k in range(n_query):
+        r = np.hypot(x[k] - x, y[k] - y)
+        expected = set(np.flatnonzero((r < support * 0.5 * (l[k] + l)) & (np.arange(n) != k)))
+        got = neighbours[offsets[k]:offsets[k + 1]].tolist()
+        assert len(got) == len(set(got)) and set(got) == expected, k
