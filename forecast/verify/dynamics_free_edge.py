@@ -129,7 +129,8 @@ def free_edge_case(quick: bool) -> list[CaseResult]:
     # one alpha for all: every particle computes the same numbers, so the patch stays rigid
     # at the default tolerance; only the rounding of x + dt u at different x remains
     # (1e-16 of 6 km per step), far below 1e-12 of the area
-    out.append(CaseResult.check("dynamics-free-edge", "uniform forcing, uniform alpha, tolerance 1e-6: |area ratio - 1|",
+    out.append(CaseResult.check("dynamics-free-edge",
+                                "uniform forcing, uniform alpha, tolerance 1e-6: |area ratio - 1|",
                                 same - 1.0, 1e-12, f"velocity spread {spread:.1e} m/s"))
     shear_hours = 24.0
     fd, _ = run_patch(7, "free-drift", "shear", shear_hours)

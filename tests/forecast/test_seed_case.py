@@ -106,7 +106,8 @@ def test_free_drift_velocity_is_less_uniform(vp_run, free_drift_run):
                                        "edge dilates as it shears (normal flow on the yield ellipse) and the tide's "
                                        "alternating shear ratchets it open, while free drift undoes each tidal half "
                                        "cycle (its patch divergence has a larger rms, 1.5e-6 1/s, but a mean of only "
-                                       "1e-7 1/s) and the sample's forcing has no steady divergence (docs/seed-case.md, "
+                                       "1e-7 1/s) and the sample's forcing has no steady divergence "
+                                       "(docs/seed-case.md, "
                                        "item 3; bench seed-free-edge; verify case dynamics-free-edge)")
 def test_free_drift_diverges_more_than_viscous_plastic(vp_run, free_drift_run):
     _, vp = vp_run
