@@ -7,13 +7,13 @@ Threading layer. numba's parallel kernels run on the ``workqueue`` layer unless 
 user chose one (``NUMBA_THREADING_LAYER``, which numba reads into
 ``numba.config.THREADING_LAYER``; "default" means no choice). The layer is fixed at
 the first parallel launch, so this import, which precedes every solver kernel, is the
-one place that sets it. Measured on the 2-core build machine under load 4-9
+one place that sets it. Measured on the 2-core build machine under load 4-8
 (docs/bench/solver.md, "Threading layer"): with the OpenMP layer and its default
-spinning barrier, a waiting thread burns its core, so the 96-h free-drift step cost
-13-22 CPU ms instead of 10-12 and the mEVP solves up to 2x the CPU time, with the
+spinning barrier, a waiting thread burns its core, so the free-drift step cost
+13-30 CPU ms instead of 10-15 and the mEVP solves up to 2x the CPU time, with the
 wall time the most erratic of the three; OpenMP with OMP_WAIT_POLICY=PASSIVE and
-workqueue cost the same CPU time, and workqueue had the shorter or equal wall
-times. workqueue needs no environment variable (passive OpenMP would have to be set
+workqueue cost the same CPU time, and workqueue had the shorter mEVP wall times
+under load. workqueue needs no environment variable (passive OpenMP would have to be set
 before libgomp loads), survives fork, and is what the ensemble workers already use.
 Its limit: it aborts the process if two Python threads launch parallel kernels at
 once; nothing in icedrift does (one forecast per worker process, parallel kernels on

@@ -26,14 +26,15 @@ all of it:
     Nothing is written to the particle state, so the caller can still fall back to
     the general step (or raise its error) when a count is not zero.
   pass 2 (``free_drift_commit``): scatter x, y, u, v and zero stress into the state,
-    the cache of positions, and the smoothing length l = l0 clip((M0 / M)^(1/2))
-    (seed eq. 10) with its CFL number max |V^{n+1}| dt / l.
+    the cache of positions and the workspace, and on refresh steps the smoothing
+    length l = l0 clip((M0 / M)^(1/2)) (seed eq. 10) with its CFL number.
 The density summation stays ``solver.sph.mass_density_summation`` on the existing
-lists, called by the model on refresh steps only.
+lists, called on refresh steps only (every ``derived_interval`` steps).
 
-fastmath here is every LLVM flag except nnan and ninf, so that the finiteness
-checks are not folded away; the arithmetic is that of the general path (the tests
-compare the two to rounding).
+Pass 1's fastmath is every LLVM flag except nnan and ninf, so that the finiteness
+checks are not folded away; its arithmetic is that of the general path (the tests
+compare the two to rounding). Pass 2 has no fastmath: its l is bit-identical to
+``DynamicsModel._update_smoothing_length``.
 """
 from __future__ import annotations
 

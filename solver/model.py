@@ -13,7 +13,9 @@ One call of ``DynamicsModel.step`` advances the particles by dt (seed eq. 14):
   4. density and derived fields at the new positions (so the state is consistent
      for writers), the smoothing length from seed eq. 10 for the next step.
 If the step would move a particle by more than ``max_cfl`` of its smoothing length,
-the step is split into equal substeps and a warning says so.
+the step is split into equal substeps and a warning says so. Free drift on Verlet-skin
+lists does 1-4 in two fused numba passes instead (``solver.free_drift_fast``), and
+``checkpoint_arrays``/``restore_arrays`` carry what such a model keeps between steps.
 """
 from __future__ import annotations
 
@@ -56,7 +58,10 @@ class DynamicsModel:
     neighbour_skin: Verlet skin as a fraction of l (None: 0.3 for free drift without
         walls or coast, else 0). Lists hold pairs within (support + skin) l and are
         reused, with the kernel re-evaluated at the new positions, until a particle
-        has moved skin l / 2; the smoothing length is then updated at rebuilds only.
+        has moved skin l / 2 by the time the density is next due; the summation's
+        smoothing length is updated at rebuilds only (iterated there, see
+        ``_iterate_smoothing``). Free drift with a skin runs the fused step of
+        ``solver.free_drift_fast`` (the same result to rounding, much less overhead).
     derived_interval: free drift with a skin only: the density summation and the fields
         that follow from it (mass_density, mean_thickness, concentration, the ridged
         floe_thickness, and the smoothing length) are refreshed every this many steps
