@@ -4,8 +4,8 @@ reused (Verlet-skin) neighbour lists in two numba passes over the particles.
 The general step gathers, checks and scatters every array with numpy around cheap
 kernels (about 15 ms of bookkeeping per step for 100,000 particles). Free drift has
 no particle interaction in its momentum balance (div sigma = 0, and A cancels in
-tau / M), so one pass per particle k (in cell order, state index i = idx[k]) can do
-all of it:
+tau / M), so one pass per particle i (in state order; the neighbour lists and the
+workspace are in cell order, k with i = idx[k]) can do all of it:
 
   pass 1 (``free_drift_pass``), reductions over the alive particles:
     - the state checks of ``DynamicsModel._check_state`` (finite x, y, lat, u, v,
@@ -55,13 +55,15 @@ TILT_NONE, TILT_FROM_CURRENTS, TILT_SSH = 0, 1, 2
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
+def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
                     cache_x, cache_y, cache_mass, cache_floe, x_built, y_built, lat_seen, coriolis,
                     u_air, v_air, u_water, v_water, dudt, dvdt, ssh_x, ssh_y, tilt_mode,
                     two_omega, gravity, air_coefficient, water_coefficient, cos_turn, sin_turn,
                     dt, picard_passes, box, use_box, out_x, out_y, out_u, out_v):
-    """Pass 1 (see the module docstring). Writes the new positions and velocities of
-    the n = idx.size cached particles into out_x, out_y, out_u, out_v (cell order).
+    """Pass 1 (see the module docstring), in state order: every array is indexed by the
+    particle's state index i, ``member`` marks the particles the lists were built for.
+    Writes the new positions and velocities of the alive members into out_x, out_y,
+    out_u, out_v.
 
     Returns (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after,
     moved_since_build, moved_this_step, residual, energy2, total_mass, momentum_x,
@@ -70,7 +72,7 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     squared last Picard increments (m2/s2), sum m |V^{n+1}|^2 (J, twice the kinetic
     energy), sum m (kg) and sum m V^{n+1} (kg m/s).
     """
-    n = idx.shape[0]
+    n = member.shape[0]
     bad_state = 0
     bad_forcing = 0
     stale = 0
@@ -87,8 +89,11 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     momentum_y = 0.0
     deg = math.pi / 180.0
     half_dt = 0.5 * dt
-    for k in prange(n):
-        i = idx[k]
+    for i in prange(n):
+        if alive[i] != member[i]:
+            stale += 1
+        if not (alive[i] and member[i]):
+            continue
         xi = x[i]
         yi = y[i]
         ui = u[i]
@@ -97,13 +102,11 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
         hi = floe[i]
         li = sl[i]
         lat_i = lat[i]
-        if not alive[i]:
-            stale += 1
         if not (math.isfinite(xi) and math.isfinite(yi) and math.isfinite(lat_i) and math.isfinite(ui)
                 and math.isfinite(vi) and math.isfinite(mi) and math.isfinite(hi) and math.isfinite(li)
                 and math.isfinite(ref_sl[i]) and mi > 0.0 and hi > 0.0 and ref_sl[i] > 0.0):
             bad_state += 1
-        if xi != cache_x[k] or yi != cache_y[k] or mi != cache_mass[k] or hi != cache_floe[k]:
+        if xi != cache_x[i] or yi != cache_y[i] or mi != cache_mass[i] or hi != cache_floe[i]:
             stale += 1
         ua = u_air[i]
         va = v_air[i]
@@ -116,10 +119,10 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
             bad_forcing += 1
         inv_l2 = 1.0 / (li * li)
         cfl_before = max(cfl_before, (ui * ui + vi * vi) * inv_l2)
-        if lat_i != lat_seen[k]:
-            lat_seen[k] = lat_i
-            coriolis[k] = two_omega * math.sin(lat_i * deg)
-        f = coriolis[k]
+        if lat_i != lat_seen[i]:
+            lat_seen[i] = lat_i
+            coriolis[i] = two_omega * math.sin(lat_i * deg)
+        f = coriolis[i]
         if tilt_mode == TILT_FROM_CURRENTS:
             tilt_x = du - f * vw
             tilt_y = dv + f * uw
@@ -152,10 +155,10 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
             bad_velocity += 1
         xn = xi + dt * up
         yn = yi + dt * vp
-        out_x[k] = xn
-        out_y[k] = yn
-        out_u[k] = up
-        out_v[k] = vp
+        out_x[i] = xn
+        out_y[i] = yn
+        out_u[i] = up
+        out_v[i] = vp
         speed2 = up * up + vp * vp
         cfl_after = max(cfl_after, speed2 * inv_l2)
         energy2 += mi * speed2
@@ -163,8 +166,8 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
         momentum_x += mi * up
         momentum_y += mi * vp
         # squared displacements (libm hypot would cost 40 % of the pass); roots taken once below
-        ex = xn - x_built[k]
-        ey = yn - y_built[k]
+        ex = xn - x_built[i]
+        ey = yn - y_built[i]
         moved_since_build = max(moved_since_build, ex * ex + ey * ey)
         moved_this_step = max(moved_this_step, (xn - xi) ** 2 + (yn - yi) ** 2)
         if use_box and not (box[0] <= xn <= box[2] and box[1] <= yn <= box[3]):
@@ -175,36 +178,43 @@ def free_drift_pass(idx, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
 
 
 @njit(cache=True, parallel=True)
-def free_drift_commit(idx, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl, ref_sl,
-                      ref_density, cache_x, cache_y, work_x, work_y, update_smoothing, variable_smoothing,
-                      low, high, dt):
-    """Pass 2: scatter the step into the state (cell order k -> state index idx[k]),
-    copy the positions into the cache and the workspace, and, when
-    ``update_smoothing`` (a refreshed density), set l = l0 clip((M0 / M)^(1/2), low, high)
-    (seed eq. 10; l = l0 without variable smoothing). Returns the CFL number
-    max |V| dt / l with the new l (0 without the update). No fastmath: l is the same
-    to the bit as ``DynamicsModel._update_smoothing_length`` gives."""
+def free_drift_commit(member, idx, position, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl,
+                      ref_sl, ref_density, state_x, state_y, cache_x, cache_y, work_x, work_y, update_smoothing,
+                      variable_smoothing, low, high, dt):
+    """Pass 2: scatter the step into the state (state order, the members only) and into
+    the state-order position cache (state_x, state_y), then the cell-order cache and
+    workspace positions (k -> idx[k]); when ``update_smoothing`` (a refreshed density,
+    cell order, found through ``position``: k = position[i]), set
+    l = l0 clip((M0 / M)^(1/2), low, high) (seed eq. 10; l = l0 without variable
+    smoothing). Returns the CFL number max |V| dt / l with the new l (0 without the
+    update). No fastmath: l is the same to the bit as
+    ``DynamicsModel._update_smoothing_length`` gives."""
     cfl = 0.0
-    for k in prange(idx.shape[0]):
-        i = idx[k]
-        x[i] = new_x[k]
-        y[i] = new_y[k]
-        u[i] = new_u[k]
-        v[i] = new_v[k]
+    for i in prange(member.shape[0]):
+        if not member[i]:
+            continue
+        x[i] = new_x[i]
+        y[i] = new_y[i]
+        u[i] = new_u[i]
+        v[i] = new_v[i]
         s11[i] = 0.0
         s22[i] = 0.0
         s12[i] = 0.0
-        cache_x[k] = new_x[k]
-        cache_y[k] = new_y[k]
-        work_x[k] = new_x[k]
-        work_y[k] = new_y[k]
+        state_x[i] = new_x[i]
+        state_y[i] = new_y[i]
         if update_smoothing:
             if variable_smoothing:
-                li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[k]), low), high)
+                li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[position[i]]), low), high)
             else:
                 li = ref_sl[i]
             sl[i] = li
-            cfl = max(cfl, math.sqrt(new_u[k] * new_u[k] + new_v[k] * new_v[k]) * dt / li)
+            cfl = max(cfl, math.sqrt(new_u[i] * new_u[i] + new_v[i] * new_v[i]) * dt / li)
+    for k in prange(idx.shape[0]):
+        i = idx[k]
+        cache_x[k] = new_x[i]
+        cache_y[k] = new_y[i]
+        work_x[k] = new_x[i]
+        work_y[k] = new_y[i]
     return cfl
 
 
@@ -229,6 +239,31 @@ def _forcing_arrays(tilt: str, forcing, n: int) -> list | None:
     if tilt != "ssh":
         arrays += [np.zeros(0), np.zeros(0)]
     return arrays
+
+
+_CACHED = ("x", "y", "mass", "floe_thickness", "x_built", "y_built")
+
+
+def _scratch(c: dict, n_state: int) -> dict:
+    """The state-order copies of the model's cell-order cache that the passes read
+    (sequential access: the cell-order gathers cost a third of pass 1), rebuilt when the
+    general step or a refresh replaced a cached array. Non-members hold NaN."""
+    scratch = c.get("fused")
+    if scratch is not None and all(scratch["sources"][name] is c[name] for name in _CACHED):
+        return scratch
+    idx = c["index"]
+    fresh = {"member": np.zeros(n_state, np.bool_), "position": np.full(n_state, -1, np.int64),
+             "sources": {name: c[name] for name in _CACHED}, "next": np.empty((4, n_state)),
+             "lat": np.full(n_state, np.nan), "coriolis": np.zeros(n_state)}
+    if scratch is not None:    # f = 2 Omega sin(lat) per state index stays valid
+        fresh["lat"], fresh["coriolis"] = scratch["lat"], scratch["coriolis"]
+    fresh["member"][idx] = True
+    fresh["position"][idx] = np.arange(idx.size)
+    for name in _CACHED:
+        fresh[name] = np.full(n_state, np.nan)
+        fresh[name][idx] = c[name]
+    c["fused"] = fresh
+    return fresh
 
 
 def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics | None:
@@ -258,9 +293,7 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
     arrays = _forcing_arrays(p.tilt, forcing, state.n)
     if arrays is None:
         return None
-    if "fused" not in c:     # per-list scratch: Coriolis cache and the pass's output rows
-        c["fused"] = {"lat": np.full(n, np.nan), "coriolis": np.zeros(n), "next": np.empty((4, n))}
-    scratch = c["fused"]
+    scratch = _scratch(c, state.n)
     nxt = scratch["next"]
     work = c["work"]
     box = model.boundaries.open_boundary
@@ -268,9 +301,10 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
     first = free_drift_pass_serial if serial else free_drift_pass
     (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after, moved, step_move, residual,
      energy2, total_mass, momentum_x, momentum_y) = first(
-        idx, state.alive, state.x, state.y, state.lat, state.u, state.v, state.mass, state.floe_thickness,
-        state.smoothing_length, state.reference_smoothing_length, c["x"], c["y"], c["mass"],
-        c["floe_thickness"], c["x_built"], c["y_built"], scratch["lat"], scratch["coriolis"], *arrays,
+        scratch["member"], state.alive, state.x, state.y, state.lat, state.u, state.v, state.mass,
+        state.floe_thickness, state.smoothing_length, state.reference_smoothing_length, scratch["x"], scratch["y"],
+        scratch["mass"], scratch["floe_thickness"], scratch["x_built"], scratch["y_built"], scratch["lat"],
+        scratch["coriolis"], *arrays,
         _TILT[p.tilt], 2.0 * p.earth_rotation, p.gravity, p.air_density * p.air_drag / p.ice_density,
         work.water_coefficient, work.cos_turn, work.sin_turn, dt, int(model.rheology.picard_passes),
         _NO_BOX if box is None else np.array(box), box is not None, nxt[0], nxt[1], nxt[2], nxt[3])
@@ -294,18 +328,18 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
             refresh = not rebuild
     if refresh:
         model._steps_since_refresh = 0
-        work.x[:n] = nxt[0]
-        work.y[:n] = nxt[1]
+        work.x[:n] = nxt[0][idx]
+        work.y[:n] = nxt[1][idx]
         density = mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, n, work.offsets,
                                          work.neighbours, model.kind)
         model._derived(state, idx, work, density)
         c["floe_thickness"] = work.floe_thickness.copy()
     commit = free_drift_commit_serial if serial else free_drift_commit
     low, high = model.smoothing_bounds
-    cfl = commit(idx, nxt[0], nxt[1], nxt[2], nxt[3], work.mass_density, state.x, state.y, state.u, state.v,
-                 state.s11, state.s22, state.s12, state.smoothing_length, state.reference_smoothing_length,
-                 state.reference_mass_density, c["x"], c["y"], work.x, work.y, refresh, model.variable_smoothing,
-                 low, high, dt)
+    cfl = commit(scratch["member"], idx, scratch["position"], nxt[0], nxt[1], nxt[2], nxt[3], work.mass_density,
+                 state.x, state.y, state.u, state.v, state.s11, state.s22, state.s12, state.smoothing_length,
+                 state.reference_smoothing_length, state.reference_mass_density, scratch["x"], scratch["y"], c["x"],
+                 c["y"], work.x, work.y, refresh, model.variable_smoothing, low, high, dt)
     if refresh:
         diag.cfl = cfl
     if rebuild:
