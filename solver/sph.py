@@ -11,6 +11,14 @@ from numba import njit, prange
 
 from .kernels import kernel_gradient_factor, kernel_value
 
+# LLVM fast-math flags for kernels whose inner loops are pair sums over one particle's
+# neighbours: every flag of ``fastmath=True`` except "reassoc". Reassociation lets LLVM
+# vectorise the 10-26 term sums with AVX-512 gathers, and with so few terms per
+# particle the gathers, masks and remainder loops cost more than the sum: on the
+# 50,176-particle mEVP bench the scalar loop is 2.4x (Gaussian) and 1.4x (Wendland)
+# faster per pair visit (docs/bench/mevp.md). Without it the sums run in list order.
+PAIR_SUM_FASTMATH = {"nnan", "ninf", "nsz", "arcp", "contract", "afn"}
+
 
 @njit(cache=True, parallel=True, fastmath=True)
 def mass_density_summation(x, y, mass, smoothing_length, n_query, offsets, neighbours, kind):

@@ -32,7 +32,7 @@ from numba import njit, prange
 from ..errors import UnstableError
 from ..momentum import semi_implicit_velocity
 from ..serial import serial_twin
-from ..sph import stress_divergence_weighted, velocity_gradient_weighted
+from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradient_weighted
 from ..workspace import Workspace
 
 METHODS = {"mevp": 0, "evp": 1, "explicit": 2}
@@ -76,7 +76,7 @@ def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q11, 
     q12[k] = n12 * inv_sq
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12, q11, q22, q12,
                       offsets, neighbours, mdw_x, mdw_y, correction, corrected,
@@ -192,7 +192,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
 
 
 # one thread (small particle sets): no thread-pool launch per prange loop
-pseudo_iterations_serial = serial_twin(pseudo_iterations, fastmath=True)
+pseudo_iterations_serial = serial_twin(pseudo_iterations, fastmath=PAIR_SUM_FASTMATH)
 
 
 @njit(cache=True, parallel=True)
