@@ -125,14 +125,14 @@ class Numerics(_Section):
         "mevp", description="VP solver: modified EVP to a tolerance (default), classic EVP, or the seed's "
                             "explicit step (refused where unstable).")
     mevp_tolerance: float = Field(
-        1e-5, gt=0.0, le=1.0,
-        description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s (1e-5: on the "
-                    "seed case's Pareto front, docs/bench/pareto.md).")
+        1e-6, gt=0.0, le=1.0,
+        description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s (1e-6: on the "
+                    "seed case's 96 h Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
     evp_subcycles: int = Field(120, ge=10, le=10000, description="EVP subcycles per step (Hunke 1997: 120-240).")
     gradient_correction: bool = Field(
-        True, description="Bonet-Lok kernel-gradient correction (on: the seed case's thickness error 3.7% -> 0.2% "
-                          "at the same cost, docs/bench/pareto.md).")
+        True, description="Bonet-Lok kernel-gradient correction (on: the seed case's largest error against its "
+                          "converged reference 5.9% -> 4.2% over 96 h, docs/bench/pareto.md).")
     free_drift_below_m_s: float = Field(
         1e-3, ge=0.0, le=1.0,
         description="Run the viscous-plastic scene as free drift while internal stress can change velocities by "

@@ -65,24 +65,27 @@ SEED_VARIANTS = (
     Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
     Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
     Variant("mEVP tol 1e-4", ("numerics.mevp_tolerance=1e-4",)),
-    Variant("mEVP tol 1e-6", ("numerics.mevp_tolerance=1e-6",)),
+    Variant("mEVP tol 1e-5", ("numerics.mevp_tolerance=1e-5",)),
     Variant("mEVP tol 1e-8", ("numerics.mevp_tolerance=1e-8", "numerics.mevp_max_iterations=2000")),
     Variant("mEVP 50 it", ("numerics.mevp_max_iterations=50",)),
     Variant("EVP 120", ("numerics.rheology_method=evp", "numerics.evp_subcycles=120")),
     Variant("EVP 240", ("numerics.rheology_method=evp", "numerics.evp_subcycles=240")),
     Variant("Wendland", ("numerics.kernel=wendland",)),
     Variant("no gradient corr.", ("numerics.gradient_correction=false",)),
-    Variant("previous default (no gc, tol 1e-6)", ("numerics.gradient_correction=false",
-                                                   "numerics.mevp_tolerance=1e-6")),
     Variant("zero-layer", ("numerics.thermodynamics_model=zero-layer",)),
     Variant("free drift", ("physics.rheology=free-drift",)),
     Variant("VP, no free-drift skip", ("numerics.free_drift_below_m_s=0",)),
-    Variant("dt 120 + tol 1e-4", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-4")),
+    Variant("dt 120 + tol 1e-5", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-5")),
     Variant("dt 120, no gc", ("numerics.dt_dynamics=120", "numerics.gradient_correction=false")),
     Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
+
+#: the settings compared over the seed's full 96 h (a reference run there costs about 100 CPU s)
+SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
+    "default", "dt 30 s", "dt 120 s", "mEVP tol 1e-5", "mEVP tol 1e-8", "mEVP 50 it", "no gradient corr.",
+    "zero-layer", "free drift", "dt 120 + tol 1e-5"))
 
 SCENES = {
     "seed": (ROOT / "samples" / "liaodong_1999" / "scene.toml", ()),
@@ -264,22 +267,21 @@ MEHLMANN_VARIANTS = (
     ("dt 600 s", {"dt": 600.0}),
     ("dt 3600 s", {"dt": 3600.0}),
     ("mEVP tol 1e-4", {"tolerance": 1e-4}),
-    ("mEVP tol 1e-6", {"tolerance": 1e-6}),
+    ("mEVP tol 1e-5", {"tolerance": 1e-5}),
     ("mEVP 100 it", {"max_iterations": 100}),
     ("EVP 120", {"method": "evp"}),
     ("Wendland", {"kernel": "wendland"}),
     ("no gradient corr.", {"gradient_correction": False}),
-    ("previous default (no gc, tol 1e-6)", {"gradient_correction": False, "tolerance": 1e-6}),
     ("free drift", {"method": "free-drift"}),
 )
 
 
-def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, tolerance: float = 1e-5,
+def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, tolerance: float = 1e-6,
                          max_iterations: int = 500, method: str = "mevp", kernel: str = "gaussian",
                          gradient_correction: bool = True) -> dict:
     """The Mehlmann box (forecast.verify.dynamics_mehlmann) with one configuration; returns
     the particles' end state and the process CPU time of the stepping. The defaults are
-    the scene defaults of forecast/scene.py (tolerance 1e-5 m/s, gradient correction)."""
+    the scene defaults of forecast/scene.py (tolerance 1e-6 m/s, gradient correction)."""
     from forecast.verify.dynamics_common import lattice_state, uniform_forcing
     from forecast.verify.dynamics_mehlmann import BOX, mehlmann_params, mehlmann_wind
     from solver.model import DynamicsModel
@@ -394,6 +396,10 @@ if __name__ == "__main__":
     hours = float(sys.argv[2]) if len(sys.argv) > 2 else 24.0
     if which == "mehlmann":
         res = mehlmann_pareto(float(sys.argv[3]) if len(sys.argv) > 3 else 16000.0, hours)
+    elif hours >= 96.0:
+        res = scene_pareto(which, hours, SEED_96H_VARIANTS, figure=False)
+        plot(f"{which}, {hours:g} h", res["rows"], res["front"], res["reference_cost_s"],
+             FIGURES / f"pareto_{which}_{hours:g}h.png")
     else:
         res = scene_pareto(which, hours, SEED_VARIANTS)
     print(json.dumps(res, default=str))
