@@ -153,10 +153,12 @@ def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, 
         p = offsets[k] if fill else 0
         for grid in range(2):
             if grid == 0:
-                members, order, start, gx0, gy0, size, ncx, ncy = small, order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s
+                members, order, start, gx0, gy0 = small, order_s, start_s, xs0, ys0
+                size, ncx, ncy = size_s, ncx_s, ncy_s
                 reach_len = support_radius(0.5 * (lk + l_split), kind)
             else:
-                members, order, start, gx0, gy0, size, ncx, ncy = large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b
+                members, order, start, gx0, gy0 = large, order_b, start_b, xb0, yb0
+                size, ncx, ncy = size_b, ncx_b, ncy_b
                 reach_len = support_radius(0.5 * (lk + l_max), kind)
             if members.shape[0] == 0:
                 continue
