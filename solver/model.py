@@ -322,7 +322,6 @@ class DynamicsModel:
             u_old=zeros.copy(), v_old=zeros.copy(), mass=m_all, mass_density=density_all,
             smoothing_length=l_all, floe_thickness=floe, concentration=concentration, strength=strength,
             s11=np.zeros(n_all), s22=np.zeros(n_all), s12=np.zeros(n_all),
-            q11=np.zeros(n_all), q22=np.zeros(n_all), q12=np.zeros(n_all),
             offsets=offsets, neighbours=neighbours, dw_x=dw_x, dw_y=dw_y, mdw_x=mdw_x, mdw_y=mdw_y, correction=corr,
             corrected=self.gradient_correction, bx=zeros.copy(), by=zeros.copy(),
             u_water=zeros.copy(), v_water=zeros.copy(), coriolis=zeros.copy(),

@@ -106,9 +106,12 @@ def gradient_correction(x, y, mass, mass_density, n_query, offsets, neighbours, 
 def velocity_gradients(u, v, mass, mass_density, n_query, offsets, neighbours, dw_x, dw_y, corr, corrected):
     """Velocity gradients of all query particles, (n_query, 4) as (u_x, u_y, v_x, v_y), 1/s."""
     mdw_x, mdw_y = mass_weighted_gradients(mass, n_query, offsets, neighbours, dw_x, dw_y)
+    uv = np.empty((u.shape[0], 2))
+    uv[:, 0] = u
+    uv[:, 1] = v
     out = np.empty((n_query, 4))
     for k in prange(n_query):
-        g = velocity_gradient_weighted(k, u, v, 1.0 / mass_density[k], offsets, neighbours,
+        g = velocity_gradient_weighted(k, uv, 1.0 / mass_density[k], offsets, neighbours,
                                        mdw_x, mdw_y, corr, corrected)
         out[k, 0] = g[0]
         out[k, 1] = g[1]
@@ -137,21 +140,22 @@ def mass_weighted_gradients(mass, n_query, offsets, neighbours, dw_x, dw_y):
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def velocity_gradient_weighted(k, u, v, inv_density, offsets, neighbours, mdw_x, mdw_y, corr, corrected):
+def velocity_gradient_weighted(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, corr, corrected):
     """(grad V)_k = (1/M_k) sum_j m_j (V_j - V_k) (x) grad_k W_kj (seed eq. 15), times
     the correction L_k when ``corrected``, with the pair gradients already weighted,
-    mdw = m_j grad_k W_kj (``mass_weighted_gradients``). Returns (du/dx, du/dy, dv/dx,
-    dv/dy) in 1/s."""
+    mdw = m_j grad_k W_kj (``mass_weighted_gradients``). ``uv[:, 0]``, ``uv[:, 1]``
+    are u, v in m/s (further columns are ignored). Returns (du/dx, du/dy, dv/dx, dv/dy)
+    in 1/s."""
     gxx = 0.0
     gxy = 0.0
     gyx = 0.0
     gyy = 0.0
-    uk = u[k]
-    vk = v[k]
+    uk = uv[k, 0]
+    vk = uv[k, 1]
     for p in range(offsets[k], offsets[k + 1]):
         j = neighbours[p]
-        du = u[j] - uk
-        dv = v[j] - vk
+        du = uv[j, 0] - uk
+        dv = uv[j, 1] - vk
         wx = mdw_x[p]
         wy = mdw_y[p]
         gxx += du * wx
@@ -173,26 +177,26 @@ def velocity_gradient_weighted(k, u, v, inv_density, offsets, neighbours, mdw_x,
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def stress_divergence_weighted(k, q11, q22, q12, offsets, neighbours, mdw_x, mdw_y):
+def stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y):
     """(div sigma / M)_k = sum_j m_j (sigma_j/M_j^2 + sigma_k/M_k^2) . grad_k W_kj (seed eq. 13),
     with mdw = m_j grad_k W_kj (``mass_weighted_gradients``).
 
-    q11, q22, q12 hold sigma / M^2 (stress in N/m, M in kg/m2), so the pair term needs
-    no division; returns the acceleration (m/s2) along x and y. The pair term is
+    q[:, 0], q[:, 1], q[:, 2] hold sigma11, sigma22, sigma12 / M^2 (stress in N/m, M in
+    kg/m2), so the pair term needs no division; returns the acceleration (m/s2) along x and y. The pair term is
     antisymmetric in (k, j), so internal forces m_k a_k sum to zero momentum.
     """
-    a11 = q11[k]
-    a22 = q22[k]
-    a12 = q12[k]
+    a11 = q[k, 0]
+    a22 = q[k, 1]
+    a12 = q[k, 2]
     ax = 0.0
     ay = 0.0
     for p in range(offsets[k], offsets[k + 1]):
         j = neighbours[p]
         gx = mdw_x[p]
         gy = mdw_y[p]
-        t12 = q12[j] + a12
-        ax += (q11[j] + a11) * gx + t12 * gy
-        ay += t12 * gx + (q22[j] + a22) * gy
+        t12 = q[j, 2] + a12
+        ax += (q[j, 0] + a11) * gx + t12 * gy
+        ay += t12 * gx + (q[j, 1] + a22) * gy
     return ax, ay
 
 
@@ -200,10 +204,14 @@ def stress_divergence_weighted(k, q11, q22, q12, offsets, neighbours, mdw_x, mdw
 def stress_divergence_all(q11, q22, q12, mass, n_query, offsets, neighbours, dw_x, dw_y):
     """Seed eq. 13 for every query particle: returns (a_x, a_y) in m/s2."""
     mdw_x, mdw_y = mass_weighted_gradients(mass, n_query, offsets, neighbours, dw_x, dw_y)
+    q = np.empty((q11.shape[0], 3))
+    q[:, 0] = q11
+    q[:, 1] = q22
+    q[:, 2] = q12
     ax = np.empty(n_query)
     ay = np.empty(n_query)
     for k in prange(n_query):
-        a = stress_divergence_weighted(k, q11, q22, q12, offsets, neighbours, mdw_x, mdw_y)
+        a = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
         ax[k] = a[0]
         ay[k] = a[1]
     return ax, ay

@@ -32,9 +32,6 @@ class Workspace:
     s11: np.ndarray               # N/m, real + ghost
     s22: np.ndarray               # N/m
     s12: np.ndarray               # N/m
-    q11: np.ndarray               # sigma11 / M^2 (N m3/kg2), real + ghost
-    q22: np.ndarray
-    q12: np.ndarray
     offsets: np.ndarray           # CSR offsets of real particles' neighbour lists
     neighbours: np.ndarray        # int32 neighbour indices (into real + ghost)
     dw_x: np.ndarray              # 1/m3, pair kernel gradients

@@ -62,8 +62,9 @@ def viscous_plastic_stress(gxx, gxy, gyx, gyy, strength, ecc_inv2, delta_min, ci
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q11, q22, q12):
-    """sigma^{p+1} = sigma^p + (sigma(V^p) - sigma^p) / alpha at particle k, and q = sigma / M^2."""
+def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q):
+    """sigma^{p+1} = sigma^p + (sigma(V^p) - sigma^p) / alpha at particle k, and
+    q[k] = (sigma11, sigma22, sigma12) / M^2."""
     n11 = s11[k] + (t11 - s11[k]) * inv_alpha
     n22 = s22[k] + (t22 - s22[k]) * inv_alpha
     n12 = s12[k] + (t12 - s12[k]) * inv_alpha
@@ -71,14 +72,14 @@ def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q11, 
     s22[k] = n22
     s12[k] = n12
     inv_sq = inv_density * inv_density
-    q11[k] = n11 * inv_sq
-    q22[k] = n22 * inv_sq
-    q12[k] = n12 * inv_sq
+    q[k, 0] = n11 * inv_sq
+    q[k, 1] = n22 * inv_sq
+    q[k, 2] = n12 * inv_sq
 
 
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
-                      floe_thickness, strength, s11, s22, s12, q11, q22, q12,
+                      floe_thickness, strength, s11, s22, s12,
                       offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                       bx, by, u_water, v_water, coriolis, water_coefficient, cos_turn, sin_turn,
                       ghost_parent, ghost_reflection,
@@ -90,8 +91,19 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
     history[p] receives the rms velocity increment of iteration p; relaxation[k]
     receives the last alpha_k (mEVP/EVP) for diagnostics. ``uniform_alpha`` (mEVP
     only): every particle relaxes with the largest alpha_k of the iteration.
+
+    Layout: the iterate V^p and q = sigma / M^2 live in kernel-local (n, 2) and (n, 3)
+    arrays, so a neighbour's operands share one cache line in the pair sums (the
+    stress-divergence pass costs 32 % less than with three separate q arrays,
+    docs/bench/mevp.md); u, v receive V^p at the end.
     """
     n_ghost = ghost_parent.shape[0]
+    n_all = u.shape[0]
+    uv = np.empty((n_all, 2))
+    for i in range(n_all):
+        uv[i, 0] = u[i]
+        uv[i, 1] = v[i]
+    q = np.empty((n_all, 3))
     common = uniform_alpha and method == MEVP
     target11 = np.empty(n_real if common else 0)
     target22 = np.empty(n_real if common else 0)
@@ -106,7 +118,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
         # stress from V^p
         for k in prange(n_real):
             inv_density = 1.0 / mass_density[k]
-            g = velocity_gradient_weighted(k, u, v, inv_density, offsets, neighbours, mdw_x, mdw_y,
+            g = velocity_gradient_weighted(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y,
                                            correction, corrected)
             t11, t22, t12, zeta = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength[k],
                                                          ecc_inv2, delta_min, cice_replacement)
@@ -123,13 +135,13 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
                 target22[k] = t22
                 target12[k] = t12
             else:
-                _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density, s11, s22, s12, q11, q22, q12)
+                _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density, s11, s22, s12, q)
         if common and n_real > 0:
             largest = relaxation[:n_real].max()
             for k in prange(n_real):
                 relaxation[k] = largest
                 _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, 1.0 / mass_density[k],
-                              s11, s22, s12, q11, q22, q12)
+                              s11, s22, s12, q)
         for g_i in range(n_ghost):
             p = ghost_parent[g_i]
             a = ghost_reflection[g_i, 0]
@@ -143,13 +155,13 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
             s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
             s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
             inv_sq = 1.0 / (mass_density[i] * mass_density[i])
-            q11[i] = s11[i] * inv_sq
-            q22[i] = s22[i] * inv_sq
-            q12[i] = s12[i] * inv_sq
+            q[i, 0] = s11[i] * inv_sq
+            q[i, 1] = s22[i] * inv_sq
+            q[i, 2] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         sq = 0.0
         for k in prange(n_real):
-            ax, ay = stress_divergence_weighted(k, q11, q22, q12, offsets, neighbours, mdw_x, mdw_y)
+            ax, ay = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
             if method == MEVP:
                 beta = relaxation[k]
                 gamma = 1.0
@@ -158,29 +170,29 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
             elif method == EVP:
                 beta = float(max_iterations)
                 gamma = 0.0
-                uo = u[k]
-                vo = v[k]
+                uo = uv[k, 0]
+                vo = uv[k, 1]
             else:
                 beta = 0.0
                 gamma = 1.0
                 uo = u_old[k]
                 vo = v_old[k]
-            un, vn = semi_implicit_velocity(u[k], v[k], u_old[k], v_old[k], uo, vo, ax, ay,
+            un, vn = semi_implicit_velocity(uv[k, 0], uv[k, 1], u_old[k], v_old[k], uo, vo, ax, ay,
                                             bx[k], by[k], u_water[k], v_water[k], water_coefficient,
                                             floe_thickness[k], coriolis[k], cos_turn, sin_turn,
                                             beta, gamma, dt)
-            du = un - u[k]
-            dv = vn - v[k]
+            du = un - uv[k, 0]
+            dv = vn - uv[k, 1]
             sq += du * du + dv * dv
-            u[k] = un
-            v[k] = vn
+            uv[k, 0] = un
+            uv[k, 1] = vn
         for g_i in range(n_ghost):
             p = ghost_parent[g_i]
             i = n_real + g_i
-            uu = u[p]
-            vv = v[p]
-            u[i] = ghost_reflection[g_i, 0] * uu + ghost_reflection[g_i, 1] * vv
-            v[i] = ghost_reflection[g_i, 1] * uu + ghost_reflection[g_i, 2] * vv
+            uu = uv[p, 0]
+            vv = uv[p, 1]
+            uv[i, 0] = ghost_reflection[g_i, 0] * uu + ghost_reflection[g_i, 1] * vv
+            uv[i, 1] = ghost_reflection[g_i, 1] * uu + ghost_reflection[g_i, 2] * vv
         residual = math.sqrt(sq / max(n_real, 1))
         history[it] = residual
         done = it + 1
@@ -188,6 +200,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
             break
         if method == EXPLICIT:
             break
+    for i in range(n_all):
+        u[i] = uv[i, 0]
+        v[i] = uv[i, 1]
     return done, residual
 
 
@@ -297,7 +312,7 @@ class ViscousPlastic:
         done, residual = kernel(
             code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
             work.smoothing_length, work.floe_thickness, work.strength,
-            work.s11, work.s22, work.s12, work.q11, work.q22, work.q12,
+            work.s11, work.s22, work.s12,
             work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
             work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
             work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection,
