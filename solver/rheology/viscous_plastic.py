@@ -50,11 +50,11 @@ def viscous_plastic_stress(gxx, gxy, gyx, gyy, strength, ecc_inv2, delta_min, ci
     delta_sq = ((e11 * e11 + e22 * e22) * (1.0 + ecc_inv2) + 4.0 * ecc_inv2 * e12 * e12
                 + 2.0 * e11 * e22 * (1.0 - ecc_inv2))
     delta = math.sqrt(max(delta_sq, 0.0))
-    capped = max(delta, delta_min)
-    zeta = strength / (2.0 * capped)
+    inv_capped = 1.0 / max(delta, delta_min)
+    zeta = 0.5 * strength * inv_capped
     eta = zeta * ecc_inv2
     if cice_replacement:
-        replacement = strength * delta / capped
+        replacement = strength * delta * inv_capped
     else:
         replacement = strength
     trace = (zeta - eta) * (e11 + e22) - 0.5 * replacement
@@ -112,21 +112,30 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
         sub_dt = dt / max_iterations
     else:
         sub_dt = dt
+    # per-particle constants of the step: 1/M and the factor of zeta in alpha
+    inv_density = np.empty(n_all)
+    zeta_factor = np.empty(n_real)
+    for k in prange(n_all):
+        inv_density[k] = 1.0 / mass_density[k]
+    for k in prange(n_real):
+        area_mass = mass_density[k] * smoothing_length[k] * smoothing_length[k]
+        if method == MEVP:
+            zeta_factor[k] = stiffness * dt / area_mass
+        else:
+            zeta_factor[k] = sub_dt / (evp_damping * area_mass)
     residual = 0.0
     done = 0
     for it in range(max_iterations):
         # stress from V^p
         for k in prange(n_real):
-            inv_density = 1.0 / mass_density[k]
-            g = velocity_gradient_weighted(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y,
+            g = velocity_gradient_weighted(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y,
                                            correction, corrected)
             t11, t22, t12, zeta = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength[k],
                                                          ecc_inv2, delta_min, cice_replacement)
-            area_mass = mass_density[k] * smoothing_length[k] * smoothing_length[k]
             if method == MEVP:
-                alpha = max(alpha_scale * math.pi * math.sqrt(stiffness * zeta * dt / area_mass), alpha_min)
+                alpha = max(alpha_scale * math.pi * math.sqrt(zeta * zeta_factor[k]), alpha_min)
             elif method == EVP:
-                alpha = 1.0 + zeta * sub_dt / (evp_damping * area_mass)
+                alpha = 1.0 + zeta * zeta_factor[k]
             else:
                 alpha = 1.0
             relaxation[k] = alpha
@@ -135,12 +144,12 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
                 target22[k] = t22
                 target12[k] = t12
             else:
-                _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density, s11, s22, s12, q)
+                _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density[k], s11, s22, s12, q)
         if common and n_real > 0:
             largest = relaxation[:n_real].max()
             for k in prange(n_real):
                 relaxation[k] = largest
-                _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, 1.0 / mass_density[k],
+                _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
                               s11, s22, s12, q)
         for g_i in range(n_ghost):
             p = ghost_parent[g_i]
@@ -154,7 +163,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
             s11[i] = a * a * t11 + 2.0 * a * b * t12 + b * b * t22
             s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
             s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
-            inv_sq = 1.0 / (mass_density[i] * mass_density[i])
+            inv_sq = inv_density[i] * inv_density[i]
             q[i, 0] = s11[i] * inv_sq
             q[i, 1] = s22[i] * inv_sq
             q[i, 2] = s12[i] * inv_sq
