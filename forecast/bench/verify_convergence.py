@@ -1,0 +1,152 @@
+"""Long verification studies behind two ``icedrift verify`` cases (issue 2):
+
+- ``verify-ridging-convergence``: the 1-D ridging slope error against spacing and
+  against the numerics that could dominate it (mEVP tolerance and iteration cap,
+  fit margin, kernel, gradient correction, variable smoothing, Delta_min), with the
+  observed order from a log-log fit (forecast.verify.dynamics_ridging.ridge_run).
+- ``verify-mehlmann-lattices``: the Mehlmann et al. (2021) box at 8 km for 2 days
+  on the regular lattice and on a jittered one; orientation histograms of the
+  high-shear field and the figures docs/figures/mehlmann_box*.png.
+
+Each row reports the process CPU seconds and the 1-minute load average. Results are
+recorded in docs/solver.md ("1-D ridging" and "The Mehlmann box figure").
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import benchmark
+
+FIGURES = Path(__file__).resolve().parents[2] / "docs" / "figures"
+JITTER = 0.25  # spacings: each particle uniformly within +-1/4 spacing of its lattice site
+
+
+def _load() -> float:
+    return round(os.getloadavg()[0], 1)
+
+
+# ---------------------------------------------------------------- ridging
+RIDGING_SPACINGS = (1400.0, 1000.0, 700.0, 500.0)
+RIDGING_CONVERGED = {"tolerance": 1e-8, "max_iterations": 3000}
+
+
+@benchmark("verify-ridging-convergence")
+def ridging_convergence(quick: bool) -> dict:
+    """Slope error against spacing with converged mEVP, and the default numerics beside it."""
+    from forecast.verify.dynamics_ridging import observed_order, ridge_run
+
+    spacings = RIDGING_SPACINGS[:2] if quick else RIDGING_SPACINGS
+    out: dict = {"load_start": _load()}
+    for label, options in (("converged", RIDGING_CONVERGED), ("default", {})):
+        rows = [ridge_run(s, **options) for s in spacings]
+        out[label] = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in r.items()} for r in rows]
+        out[f"{label}_order"] = round(observed_order(spacings, [r["error"] for r in rows]), 2)
+    out["load_end"] = _load()
+    return out
+
+
+# ---------------------------------------------------------------- Mehlmann box
+def shear_orientation(x, y, shear, box: float, cell: float = 4000.0, smoothing: float = 8000.0,
+                      background: float = 24000.0, wall_margin: float = 48000.0, top: float = 0.1) -> np.ndarray:
+    """Orientation (degrees in [0, 180), from the x axis) of the linear features.
+
+    log10 shear f is interpolated linearly onto a ``cell`` grid; the feature cells are
+    the ``top`` fraction, among cells more than ``wall_margin`` from the walls (the
+    wall shear layers would otherwise dominate), of the local contrast
+    f - G_background * f (a band is a local maximum of the shear, whatever its level).
+    The band direction is perpendicular to the dominant gradient of the structure
+    tensor J = G_smoothing * (grad f grad f^T): theta_g = atan2(2 J_xy, J_xx - J_yy) / 2."""
+    import matplotlib.tri as mtri
+    from scipy.ndimage import gaussian_filter
+
+    centres = (np.arange(int(box / cell)) + 0.5) * cell
+    gx, gy = np.meshgrid(centres, centres)
+    field = mtri.LinearTriInterpolator(mtri.Triangulation(x, y), np.log10(np.maximum(shear, 1e-12)))(gx, gy)
+    f = np.ma.filled(field, np.nan)
+    f = np.where(np.isfinite(f), f, np.nanmin(f))
+    fy, fx = np.gradient(f, cell)
+    s = smoothing / cell
+    jxx, jyy, jxy = (gaussian_filter(a, s) for a in (fx * fx, fy * fy, fx * fy))
+    band = (np.degrees(0.5 * np.arctan2(2.0 * jxy, jxx - jyy)) + 90.0) % 180.0
+    contrast = f - gaussian_filter(f, background / cell, mode="nearest")
+    interior = ((gx > wall_margin) & (gx < box - wall_margin) & (gy > wall_margin) & (gy < box - wall_margin))
+    threshold = np.quantile(contrast[interior], 1.0 - top)
+    return band[interior & (contrast >= threshold)]
+
+
+def orientation_summary(angles: np.ndarray) -> dict:
+    """Share of the high-shear cells within 10 deg of the lattice diagonals (45, 135)
+    and of its axes (0, 90); a uniform distribution gives 0.222 for each."""
+    def near(centres):
+        return float(np.mean(np.min([np.abs((angles - c + 90.0) % 180.0 - 90.0) for c in centres], axis=0) <= 10.0))
+    return {"diagonal_share": round(near((45.0, 135.0)), 3), "axis_share": round(near((0.0, 90.0)), 3)}
+
+
+@benchmark("verify-mehlmann-lattices")
+def mehlmann_lattices(quick: bool) -> dict:
+    """8 km (quick: 16 km, 12 h) box for 2 days on the regular and the jittered lattice."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from forecast.bench.solver import _plot_mehlmann
+    from forecast.verify.dynamics_mehlmann import BOX, forcing_share, intermittency, run_mehlmann
+
+    spacing, hours = (16000.0, 12.0) if quick else (8000.0, 48.0)
+    out: dict = {"load_start": _load()}
+    angles = {}
+    for name, jitter in (("lattice", 0.0), ("jittered", JITTER)):
+        t0 = time.process_time()
+        state, model, history = run_mehlmann(spacing, hours, jitter=jitter)
+        cpu = time.process_time() - t0
+        divergence, shear = model.strain_rates(state)
+        suffix = "" if name == "lattice" else "_jittered"
+        path = FIGURES / f"mehlmann_box{suffix}{'_quick' if quick else ''}.png"
+        _plot_mehlmann(state, divergence, shear, hours, path)
+        angles[name] = shear_orientation(state.x, state.y, shear, BOX)
+        out[name] = {"jitter": jitter, "particles": state.n, "cpu_s": round(cpu, 1),
+                     "mean_iterations": round(float(np.mean([d.iterations for d in history])), 1),
+                     "max_speed": round(float(np.max(np.hypot(state.u, state.v))), 3),
+                     "shear_share_top10pct": round(intermittency(shear), 3),
+                     "forcing_share_top10pct": round(forcing_share(hours * 3600.0), 3),
+                     **orientation_summary(angles[name]), "figure": str(path)}
+    _plot_orientations(angles, FIGURES / f"mehlmann_orientation{'_quick' if quick else ''}.png", spacing)
+    out["load_end"] = _load()
+    return out
+
+
+def _plot_orientations(angles: dict, path: Path, spacing: float) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4), constrained_layout=True)
+    bins = np.arange(0.0, 181.0, 7.5)
+    for name, values in angles.items():
+        ax.hist(values, bins=bins, density=True, histtype="step", lw=2, label=f"{name} ({values.size} cells)")
+    for c in (45.0, 135.0):
+        ax.axvline(c, color="grey", ls="--", lw=1)
+    ax.axhline(1.0 / 180.0, color="k", ls=":", lw=1, label="uniform")
+    ax.set_xlabel("feature orientation (deg from x axis; lattice diagonals dashed)")
+    ax.set_ylabel("density (1/deg)")
+    ax.set_title(f"Mehlmann box {spacing / 1e3:g} km: orientation of the shear bands\n"
+                 "(top 10 % local shear contrast, > 48 km from the walls)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _main() -> None:
+    import json
+    import sys
+
+    name = sys.argv[1] if len(sys.argv) > 1 else "mehlmann"
+    quick = "--quick" in sys.argv
+    fn = mehlmann_lattices if name == "mehlmann" else ridging_convergence
+    print(json.dumps(fn(quick), indent=1))
+
+
+if __name__ == "__main__":
+    _main()
