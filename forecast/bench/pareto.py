@@ -258,7 +258,11 @@ def pareto_benchmark(quick: bool) -> dict:
                                                                       "free drift"))
         return {"seed": scene_pareto("seed", 3.0, quick_variants, figure=False),
                 "mehlmann": mehlmann_pareto(64000.0, 6.0, figure=False)}
-    return {"seed": scene_pareto("seed", 6.0, SEED_VARIANTS), "mehlmann": mehlmann_pareto(32000.0, 12.0)}
+    seed_96h = scene_pareto("seed", 96.0, SEED_96H_VARIANTS, figure=False)
+    plot("seed, 96 h", seed_96h["rows"], seed_96h["front"], seed_96h["reference_cost_s"],
+         FIGURES / "pareto_seed_96h.png")
+    return {"seed_96h": seed_96h, "seed": scene_pareto("seed", 6.0, SEED_VARIANTS),
+            "mehlmann": mehlmann_pareto(32000.0, 12.0)}
 
 
 MEHLMANN_REFERENCE = {"dt": 300.0, "tolerance": 1e-9, "max_iterations": 3000, "gradient_correction": True}
