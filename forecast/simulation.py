@@ -323,8 +323,9 @@ class ForecastModel:
 
     # ------------------------------------------------------------- checkpoints
     def checkpoint_arrays(self) -> dict[str, np.ndarray]:
-        """Every array the next step depends on: the particle state and the column model's
-        internal temperatures (the dynamics model keeps nothing between steps)."""
+        """Every array the next step depends on: the particle state, the column model's
+        internal temperatures and what the dynamics model keeps between steps (its
+        neighbour lists and refresh schedule when it reuses lists; nothing otherwise)."""
         arrays = {f"state.{k}": v for k, v in self.state.arrays().items()}
         for name in THERMO_MEMORY:
             value = getattr(self.thermo, name, None) if self.thermo is not None else None
@@ -332,6 +333,7 @@ class ForecastModel:
                 arrays[f"thermo.{name}"] = value
         if self._angle is not None:
             arrays["model.rotation_angle"] = self._angle
+        arrays.update({f"dynamics.{k}": v for k, v in self.dynamics.checkpoint_arrays().items()})
         return arrays
 
     def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
@@ -343,6 +345,8 @@ class ForecastModel:
                 setattr(self.thermo, name, np.array(arrays[key], dtype=np.float64))
         angle = arrays.get("model.rotation_angle")
         self._angle = None if angle is None else np.array(angle, dtype=np.float64)
+        self.dynamics.restore_arrays(self.state, {k[len("dynamics."):]: v for k, v in arrays.items()
+                                                  if k.startswith("dynamics.")})
 
 
 class Simulation:
