@@ -32,7 +32,7 @@ def _load() -> float:
 
 # ---------------------------------------------------------------- ridging
 RIDGING_SPACINGS = (1400.0, 1000.0, 700.0, 500.0)
-RIDGING_CONVERGED = {"tolerance": 1e-8, "max_iterations": 3000}
+RIDGING_CONVERGED = {"tolerance": 1e-8, "max_iterations": 10000}
 
 
 @benchmark("verify-ridging-convergence")

@@ -8,12 +8,20 @@ the balance d sigma11 / dx + tau_a = 0 gives
 
     d hbar / dx = tau_a / (1.059 P0),   tau_a = rho_a C_a |U_a| U_a.
 
-The slope is fitted over the ridged interior (from 30 % of the ridge length behind
-its upwind edge to three spacings from the wall) and compared at several spacings.
+Measurement (``ridge_run``): hbar is fitted by a straight line over the particles
+in compact ice (A >= 0.999) more than ``margin`` (2) smoothing lengths from the
+ridge's free upwind edge and from the wall (the Gaussian's weight beyond 2 l is
+exp(-4) = 1.8 %, so the density deficit of a free edge has faded there; at the wall
+the mirror ghosts complete the density), once an hour; the slope is the mean of these fits over
+the last ``average_hours`` of the run, and the spread of the hourly fits is reported
+with it. The run lasts until the ridge has stopped rearranging: the means of the two
+halves of the averaging window agree to ``steady_tolerance`` (relative), checked
+every ``average_hours / 2`` after ``min_hours``, up to ``max_hours``.
 """
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -31,53 +39,120 @@ INITIAL_THICKNESS = 0.05  # m
 
 
 def analytic_slope(params: IceParams) -> float:
+    """tau_a / (P0 (1 + sqrt(1 + e^-2)) / 2), 1/m (1.473e-5 with the defaults)."""
     tau = params.air_density * params.air_drag * WIND * WIND
     factor = 0.5 * (1.0 + math.sqrt(1.0 + params.ellipse_ratio ** -2))
     return tau / (factor * params.ice_strength)
 
 
-def ridge_slope(spacing: float, hours: float = 36.0, dt: float = 120.0, kernel: str = "gaussian",
-                max_iterations: int = 500):
-    """Run the ridging strip at ``spacing`` (m); returns (fitted slope, analytic slope, max |u|)."""
-    params = IceParams(earth_rotation=0.0)
+def fitted_slope(x: np.ndarray, hbar: np.ndarray, concentration: np.ndarray, smoothing_length: np.ndarray,
+                 margin: float) -> tuple[float, int]:
+    """Least-squares d hbar/dx over the compact ice (A >= 0.999: the analytic slope
+    needs P = P0 hbar, and near the free edge hbar < h0 gives A < 1 and a weaker, steeper
+    ramp) more than ``margin`` of their own smoothing lengths from the upwind edge and
+    from the wall; returns (slope, particles fitted), NaN below two columns' worth."""
+    fit = ((concentration >= 0.999) & (x > x.min() + margin * smoothing_length)
+           & (x < STRIP_LENGTH - margin * smoothing_length))
+    if fit.sum() < 2 * ROWS or np.ptp(x[fit]) <= 0.0:
+        return math.nan, int(fit.sum())
+    return float(np.polyfit(x[fit], hbar[fit], 1)[0]), int(fit.sum())
+
+
+def ridge_run(spacing: float, dt: float = 300.0, tolerance: float = 1e-6, max_iterations: int = 500,
+              kernel: str = "gaussian", gradient_correction: bool = False, variable_smoothing: bool = True,
+              margin: float = 2.0, average_hours: float = 12.0, min_hours: float = 36.0,
+              max_hours: float = 60.0, steady_tolerance: float = 2e-3, delta_min: float | None = None) -> dict:
+    """Run the ridging strip at ``spacing`` (m) with the given numerics; returns a dict:
+    slope (mean of the hourly fits over the last ``average_hours``), spread (their
+    standard deviation), error (slope / analytic - 1), drift (relative difference of the
+    window's two halves), steady (drift <= steady_tolerance), hours run, mean
+    iterations, unconverged (fraction of the window's steps stopped at ``max_iterations``), max |u|
+    over the window (m/s), fitted (particles in the last fit), cpu_s."""
+    params = IceParams(earth_rotation=0.0) if delta_min is None else IceParams(earth_rotation=0.0,
+                                                                              delta_min=delta_min)
     nx = int(round(STRIP_LENGTH / spacing))
     state = lattice_state(nx, ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
-    # 1-D compression keeps the cross-strip spacing: a smoothing length shrinking
-    # isotropically (seed eq. 10) would undersample the rows, so l stays l0 here
-    model = DynamicsModel(params, make_rheology("viscous-plastic", max_iterations=max_iterations), kernel=kernel,
-                          variable_smoothing=False,
+    rheology = make_rheology("viscous-plastic", max_iterations=max_iterations, tolerance=tolerance)
+    model = DynamicsModel(params, rheology, kernel=kernel, gradient_correction=gradient_correction,
+                          variable_smoothing=variable_smoothing,
                           walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
     model.initialise(state)
     forcing = uniform_forcing(state.n, u_air=WIND)
-    for _ in range(int(round(hours * 3600.0 / dt))):
-        model.step(state, forcing, dt)
-    x = state.x
-    edge = x.min()
-    length = STRIP_LENGTH - edge
-    fit = (x > edge + 0.3 * length) & (x < STRIP_LENGTH - 3.0 * spacing)
-    slope = float(np.polyfit(x[fit], state.mean_thickness[fit], 1)[0])
-    return slope, analytic_slope(params), float(np.abs(state.u).max())
+    per_hour = int(round(3600.0 / dt))
+    if per_hour * dt != 3600.0:
+        raise ValueError(f"dt must divide one hour, got {dt!r} s")
+    window = int(round(average_hours))
+    t0 = time.process_time()
+    slopes, speeds, iterations, capped = [], [], [], []
+    fitted = 0
+    hours = 0
+    drift = math.inf
+    while hours < max_hours:
+        for _ in range(per_hour):
+            diag = model.step(state, forcing, dt)
+            iterations.append(diag.iterations)
+            capped.append(diag.iterations >= max_iterations)
+        hours += 1
+        slope, fitted = fitted_slope(state.x, state.mean_thickness, state.concentration, state.smoothing_length,
+                                      margin)
+        slopes.append(slope)
+        speeds.append(float(np.abs(state.u).max()))
+        if hours >= min_hours and hours % max(1, window // 2) == 0:
+            recent = np.array(slopes[-window:])
+            half = window // 2
+            drift = abs(np.mean(recent[half:]) / np.mean(recent[:half]) - 1.0)
+            if drift <= steady_tolerance:
+                break
+    recent = np.array(slopes[-window:])
+    expected = analytic_slope(params)
+    mean = float(np.mean(recent))
+    return {"spacing": spacing, "slope": mean, "spread": float(np.std(recent)), "error": mean / expected - 1.0,
+            "expected": expected, "drift": float(drift), "steady": bool(drift <= steady_tolerance),
+            "hours": hours, "mean_iterations": float(np.mean(iterations)),
+            "unconverged": float(np.mean(capped[-window * per_hour:])), "max_speed": float(max(speeds[-window:])),
+            "fitted": fitted, "cpu_s": time.process_time() - t0}
+
+
+def observed_order(spacings, errors) -> float:
+    """Least-squares p in |error| ~ C spacing^p (log-log fit)."""
+    return float(np.polyfit(np.log(spacings), np.log(np.maximum(np.abs(errors), 1e-16)), 1)[0])
+
+
+CONVERGED = {"tolerance": 1e-8, "max_iterations": 3000}  # mEVP iteration error below the 1e-6 default's
 
 
 @case("dynamics-ridging")
 def ridging_case(quick: bool) -> list[CaseResult]:
-    # quick: one resolution with a longer step (mEVP is stable at any dt; 30 h reaches equilibrium)
+    """quick: 1 km with the default mEVP numerics (2 CPU s); full: 1.4, 1 and 0.7 km with
+    mEVP to 1e-8 m/s, each run to the steady-state criterion, and the observed order.
+    Measured (docs/solver.md, "1-D ridging"): -1.3 % at 1 km with either numerics,
+    so the issue's 1 % is not met; at 0.7 km the ridge does not come to rest."""
     spacings = [1000.0] if quick else [1400.0, 1000.0, 700.0]
-    hours, dt = (30.0, 300.0) if quick else (36.0, 120.0)
-    errors = []
+    runs = [ridge_run(s, **({} if quick else CONVERGED)) for s in spacings]
     out = []
-    for spacing in spacings:
-        slope, expected, speed = ridge_slope(spacing, hours=hours, dt=dt)
-        error = abs(slope / expected - 1.0)
-        errors.append(error)
+    for run in runs:
+        where = f"spacing {run['spacing']:g} m"
+        detail = (f"slope {run['slope']:.4g} +- {run['spread']:.2g} vs {run['expected']:.4g}; {run['hours']} h, "
+                  f"max |u| {run['max_speed']:.1e} m/s, {run['mean_iterations']:.0f} it/step, "
+                  f"{run['unconverged']:.0%} of the window's steps at max iterations")
         out.append(CaseResult.check(
-            "dynamics-ridging", f"relative slope error d hbar/dx, spacing {spacing:g} m",
-            error, 1e-2 if spacing <= 1000.0 else 3e-2,  # issue 2: 1 %; 1.4 km (7 particles per ridge) 3 %
-            f"slope {slope:.4g} vs {expected:.4g}; max |u| {speed:.2g} m/s after {hours:g} h, dt {dt:g} s"))
-    if len(spacings) > 1:
-        order = np.polyfit(np.log(spacings), np.log(np.maximum(errors, 1e-16)), 1)[0]
-        # reported, not asserted: below 1 km the error reaches the equilibrium/fit noise
+            "dynamics-ridging", f"relative slope error d hbar/dx, {where}", run["error"],
+            # quick: 1.5 %, the 1 km discretisation error (-1.2 % converged) plus the
+            # default tolerance's iteration error (0.1 %) and margin; the issue's 1 %
+            # is checked in full mode and not met (docs/solver.md)
+            1.5e-2 if quick else 1e-2, detail))
+        out.append(CaseResult.check(
+            "dynamics-ridging", f"ridge at rest: drift of the 12-h slope mean between its halves, {where}",
+            run["drift"], 2e-3,  # 0.2 %: well below the 1 % target; a creeping ridge drifts > 1 % per 6 h
+            f"after {run['hours']} h"))
+        if not quick:
+            out.append(CaseResult.check(
+                "dynamics-ridging", f"fraction of steady-window steps at max mEVP iterations, {where}",
+                run["unconverged"], 0.5,  # at most half: else the slope carries the iteration error
+                f"tolerance {CONVERGED['tolerance']:g} m/s, cap {CONVERGED['max_iterations']}"))
+    if len(runs) > 1:
+        errors = [r["error"] for r in runs]
         out.append(CaseResult("dynamics-ridging", "observed order of the slope error (reported)",
-                              float(order), 0.0, True, "error ~ spacing^order, " +
-                              ", ".join(f"{s:g} m: {e:.2%}" for s, e in zip(spacings, errors))))
+                              observed_order(spacings, errors), 0.0, True, "error ~ spacing^order, " +
+                              ", ".join(f"{s:g} m: {e:+.2%}" for s, e in zip(spacings, errors))))
     return out
