@@ -2,25 +2,34 @@
 
 Each cell is a square patch of SPH particles (2 km spacing, the seed's) driven by a
 uniform wind along +x and an M2 tidal current along x, with tilt from currents,
-Coriolis at 40 N and the seed's viscous-plastic parameters, stepped by the solver's
-public API (solver.model.DynamicsModel). The matrix crosses:
+Coriolis at 40 N and the seed's viscous-plastic parameters. It runs the product's
+default configuration: a scene whose [physics] and [numerics] are the defaults of
+forecast.scene (only dt, and where a cell says so the rheology method or the gradient
+correction, are set; thermodynamics off, this is a dynamics matrix), built by
+forecast.simulation.build_model and stepped by ForecastModel.step, so the scene-level
+free-drift skip and the mEVP non-convergence adaptation of forecast/skips.py act as in
+a forecast. The forcing comes from an analytic environment (:class:`PatchEnvironment`)
+through the scene's local projection centred at 0 E, 40 N. The matrix crosses:
     dt 10..3600 s, wind 0..40 m/s, floe thickness 0.01..5 m, concentration 0.01..1,
     tidal current 0..2 m/s, random particle disorder (positions jittered by up to
     0.45 spacing), ice driven against a coast (a land raster east of the patch),
     and 30-day runs.
 For every cell it records: whether the solver refused the configuration (and its
 message), NaN/Inf in the state, the maximum ice speed against a physical bound, the
-kinetic-energy growth (largest KE in the second half of the run over the largest in
-the first half: a blow-up grows without bound, a bounded run stays near 1 or below),
-the relative mass drift, the last mEVP residual (m/s), the iterations, substeps and
-the solver's warnings.
+kinetic-energy growth (the largest KE of the patch over 0.5 m_total U_bound^2, with
+U_bound the speed bound below: a blow-up exceeds 1, a bounded run stays below),
+the relative mass drift, the last mEVP residual (m/s), the iterations, the solver's
+CFL substeps, the steps the forecast ran as free drift or redid (forecast/skips.py),
+and the warnings. A group of cells repeats the compact-ice crossing with the gradient
+correction off (the solver class's own default).
 
 The physical speed bound is |U_tide| + 1.5 sqrt(rho_a C_a / (rho_w C_w)) |U_a| + 0.1 m/s:
 free drift without Coriolis is sqrt(rho_a C_a / (rho_w C_w)) |U_a| = 1.66 % of the wind
 (PHYSICS.md section 5 case 1); the factor 1.5 and 0.1 m/s allow for the transient when
 the wind starts on ice at rest (ice in a current moves with the current).
 
-The plain explicit VP of the seed is shown separately (:func:`explicit_growth`): a small
+The plain explicit VP of the seed is shown separately (:func:`explicit_growth`, at solver
+level, since a scene cannot switch the explicit step's guard off): a small
 perturbation of ice at rest decays below its stability limit and grows by orders of
 magnitude above it, and the default guard refuses the explicit method above
 dt_c = M l^2 / (c zeta_max (1 + e^-2)) (solver.rheology.viscous_plastic).
@@ -30,11 +39,18 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime, timezone
+from types import SimpleNamespace
 
 import numpy as np
 
+from forecast.errors import UnstableConfiguration
+from forecast.projection import LocalProjection
+from forecast.scene import Numerics, Scene
+from forecast.simulation import WIND, build_model
 from forecast.verify.dynamics_common import lattice_state
 from solver.boundaries_raster import LandRaster
 from solver.errors import SolverError, UnstableError
@@ -50,6 +66,9 @@ M2_PERIOD_S = 44714.16      # s, 12.4206 h
 LATITUDE = 40.0             # degrees north, Liaodong Bay
 PROGRESS = os.environ.get("ICEDRIFT_BENCH_PROGRESS")  # optional JSON-lines file, one row per finished cell
 FREE_DRIFT_RATIO = math.sqrt(1.3 * 1.2e-3 / (1026.0 * 5.5e-3))  # 0.0166, PHYSICS.md section 5 case 1
+START = datetime(2026, 1, 15, tzinfo=timezone.utc)  # any date: the forcing is analytic
+#: the forecast's default [numerics] (forecast.scene): what the matrix tests
+DEFAULTS = Numerics()
 
 
 @dataclass(frozen=True)
@@ -65,8 +84,9 @@ class Cell:
     coast: bool = False              # land east of the patch, 2 spacings away
     hours: float = 6.0               # h, run length
     side: int = 8                    # particles per side of the square patch
-    method: str = "mevp"             # rheology method: "mevp", "evp", "explicit", or "free-drift"
-    check_stability: bool = True     # False lets the plain explicit VP run past its limit
+    method: str = DEFAULTS.rheology_method  # "mevp", "evp", "explicit", or "free-drift"
+    check_stability: bool = True     # False lets the plain explicit VP run past its limit (solver level)
+    gradient_correction: bool = DEFAULTS.gradient_correction
 
     def label(self) -> str:
         parts = [f"dt={self.dt:g}", f"wind={self.wind:g}", f"h={self.thickness:g}", f"A={self.concentration:g}"]
@@ -77,8 +97,10 @@ class Cell:
         if self.coast:
             parts.append("coast")
         parts.append(f"{self.hours:g}h")
-        if self.method != "mevp":
+        if self.method != DEFAULTS.rheology_method:
             parts.append(self.method)
+        if self.gradient_correction != DEFAULTS.gradient_correction:
+            parts.append(f"correction={'on' if self.gradient_correction else 'off'}")
         return " ".join(parts)
 
 
@@ -94,9 +116,14 @@ class CellResult:
     ke_growth: float = 0.0           # 1, max KE / (0.5 m_total U_bound^2)
     mass_drift: float = 0.0          # 1, |M_end / M_0 - 1|
     final_residual: float = 0.0      # m/s, rms velocity increment of the last pseudo-iteration
+    max_residual: float = 0.0        # m/s, the largest end-of-solve residual of the run
     max_iterations: int = 0
-    max_substeps: int = 1
+    max_substeps: int = 1            # the solver's CFL substeps of one step
     steps: int = 0
+    free_drift_steps: int = 0        # steps run as free drift by the stress bound (forecast/skips.py)
+    redone_steps: int = 0            # steps redone after an unconverged mEVP solve (forecast/skips.py)
+    largest_split: int = 1           # most substeps of a redone step
+    unresolved_splits: int = 0       # redone steps still above the limit at the finest split
     wall_s: float = 0.0
     message: str = ""
     warnings: list[str] = field(default_factory=list)
@@ -112,8 +139,8 @@ def speed_bound(cell: Cell) -> float:
     return cell.tide + 1.5 * FREE_DRIFT_RATIO * cell.wind + 0.1
 
 
-def build_cell(cell: Cell):
-    """The particle state and the dynamics model of ``cell``."""
+def _patch(cell: Cell):
+    """The particle state of ``cell`` and its coast (a LandRaster, or None)."""
     rng = np.random.default_rng(2026)
     state = lattice_state(cell.side, cell.side, SPACING_M, cell.thickness, cell.concentration, lat=LATITUDE)
     if cell.disorder:
@@ -132,6 +159,13 @@ def build_cell(cell: Cell):
         mask = np.repeat((centres >= x_coast).astype(np.uint8)[None, :], ny, axis=0)
         distance = np.repeat(np.abs(centres - x_coast)[None, :], ny, axis=0)
         land = LandRaster(x0, y0, cell_m, cell_m, mask, distance)
+    return state, land
+
+
+def build_cell(cell: Cell):
+    """The particle state and a solver-level dynamics model of ``cell`` (the solver
+    class's defaults; used for the plain explicit VP, whose guard a scene cannot turn off)."""
+    state, land = _patch(cell)
     if cell.method == "free-drift":
         rheology = make_rheology("free-drift")
     else:
@@ -139,6 +173,63 @@ def build_cell(cell: Cell):
     model = DynamicsModel(IceParams(), rheology, land=land)
     model.initialise(state)
     return state, model
+
+
+class PatchEnvironment:
+    """The cell's forcing served as forecast.environment.Environment serves it: a uniform
+    eastward wind, and an M2 tidal current u_w = U cos(omega t) along east with its time
+    derivative (t from the scene start, s)."""
+
+    readers: dict = {}
+
+    def __init__(self, wind: float, tide: float):
+        self.wind = float(wind)
+        self.tide = float(tide)
+
+    def sample(self, names, when, lon, lat) -> dict:
+        n = np.asarray(lon).size
+        out = {}
+        for name in names:
+            if name not in WIND:
+                raise KeyError(f"the stability patch serves only {WIND}, not {name!r}")
+            out[name] = np.full(n, self.wind if name == WIND[0] else 0.0)
+        return out
+
+    def water_velocity(self, when, lon, lat):
+        t = (np.datetime64(when, "ms") - np.datetime64(START.replace(tzinfo=None), "ms")) / np.timedelta64(1, "s")
+        omega = 2.0 * math.pi / M2_PERIOD_S
+        n = np.asarray(lon).size
+        z = np.zeros(n)
+        return (np.full(n, self.tide * math.cos(omega * t)), z.copy(),
+                np.full(n, -self.tide * omega * math.sin(omega * t)), z.copy())
+
+
+def cell_scene(cell: Cell) -> Scene:
+    """A scene with the forecast defaults but for the cell's dt (and method and gradient
+    correction when the cell sets them); thermodynamics off (a dynamics matrix)."""
+    every = DEFAULTS.dt_thermodynamics / cell.dt
+    numerics = {"dt_dynamics": cell.dt, "gradient_correction": cell.gradient_correction,
+                # the thermodynamic step must be a whole multiple of dt (it is not run here)
+                "dt_thermodynamics": DEFAULTS.dt_thermodynamics if every == round(every) and every >= 1 else cell.dt}
+    physics = {"thermodynamics": False}
+    if cell.method == "free-drift":
+        physics["rheology"] = "free-drift"
+    else:
+        numerics["rheology_method"] = cell.method
+    steps = max(1, int(round(cell.hours * 3600.0 / cell.dt)))
+    return Scene.model_validate({
+        "name": "stability-cell", "start": START, "duration_hours": steps * cell.dt / 3600.0,
+        "domain": {"bbox": (-1.0, 39.0, 1.0, 41.0), "land": "none"}, "ice": {"file": "analytic-patch"},
+        "forcing": {"atmosphere": "analytic-patch"}, "physics": physics, "numerics": numerics,
+        "output": {"interval_hours": cell.dt / 3600.0, "checkpoint_interval_hours": 0.0}})
+
+
+def build_forecast_cell(cell: Cell):
+    """The particle state and the forecast model (forecast.simulation.build_model) of ``cell``."""
+    state, land = _patch(cell)
+    inputs = SimpleNamespace(land=land, open_boundary=None, projection=LocalProjection(0.0, LATITUDE),
+                             environment=PatchEnvironment(cell.wind, cell.tide), thermo_variables=())
+    return state, build_model(cell_scene(cell), inputs, state)
 
 
 def tidal_forcing(n: int, wind: float, tide: float, t_mid: float) -> DynamicsForcing:
@@ -149,38 +240,63 @@ def tidal_forcing(n: int, wind: float, tide: float, t_mid: float) -> DynamicsFor
     return DynamicsForcing(np.full(n, wind), z.copy(), np.full(n, u_w), z.copy(), np.full(n, dudt), z.copy())
 
 
+SUBSTEPS = re.compile(r"split into (\d+) substeps")
+
+
 def run_cell(cell: Cell) -> CellResult:
-    """Step ``cell`` to its end (or to the solver's refusal) and measure it."""
+    """Step ``cell`` to its end (or to the refusal) and measure it: the forecast model
+    (ForecastModel.step, the product's path), or the solver's when the explicit guard is off."""
+    if not cell.check_stability:
+        return _run_solver_cell(cell)
     result = CellResult(cell.label(), "ok", speed_bound=speed_bound(cell))
     start = time.perf_counter()
     try:
-        state, model = build_cell(cell)
-    except SolverError as exc:
+        state, model = build_forecast_cell(cell)
+    except (SolverError, UnstableConfiguration) as exc:
         return replace(result, outcome="refused", message=str(exc))
     mass0 = float(state.mass[state.alive].sum())
     steps = max(1, int(round(cell.hours * 3600.0 / cell.dt)))
     ke_max = 0.0
-    warnings: set[str] = set()
+    book = model.book
     for n in range(steps):
-        forcing = tidal_forcing(state.n, cell.wind, cell.tide, (n + 0.5) * cell.dt)
+        rheology_before = book.rheology_steps
         try:
-            diag = model.step(state, forcing, float(cell.dt))
-        except UnstableError as exc:
-            finite = bool(np.all(np.isfinite(state.u)) and np.all(np.isfinite(state.v)))
-            blew = "non-finite" in str(exc) or "diverged" in str(exc)
-            result.outcome = "blew-up" if blew else "refused"
-            result.finite = finite and not blew
-            result.message = str(exc)
-            result.steps = n
+            model.step(n, float(cell.dt))
+        except UnstableConfiguration as exc:
+            _stopped(result, state, str(exc), n)
             break
         result.steps = n + 1
-        result.max_iterations = max(result.max_iterations, diag.iterations)
-        result.max_substeps = max(result.max_substeps, diag.substeps)
-        result.final_residual = float(diag.residual)
-        warnings.update(_generic(w) for w in diag.warnings)
+        ran_rheology = model.stress_bound is None or book.rheology_steps > rheology_before
+        history = model.dynamics.last_residual_history
+        result.final_residual = float(history[-1]) if ran_rheology and history.size else 0.0
         alive = state.alive
-        result.max_speed = max(result.max_speed, float(np.max(np.hypot(state.u[alive], state.v[alive]), initial=0.0)))
-        ke_max = max(ke_max, diag.kinetic_energy)
+        speed2 = state.u[alive] ** 2 + state.v[alive] ** 2
+        result.max_speed = max(result.max_speed, float(np.sqrt(np.max(speed2, initial=0.0))))
+        ke_max = max(ke_max, 0.5 * float(np.sum(state.mass[alive] * speed2)))
+    result.max_residual = book.max_residual
+    result.max_iterations = book.max_solver_iterations
+    result.free_drift_steps = book.free_drift_steps
+    result.redone_steps = book.split_steps
+    result.largest_split = book.largest_split
+    result.unresolved_splits = book.split_unresolved
+    for message in book.warnings:
+        found = SUBSTEPS.search(message)
+        if found:
+            result.max_substeps = max(result.max_substeps, int(found.group(1)))
+    result.warnings = sorted({_generic(w) for w in book.warnings})
+    return _finish(result, state, mass0, ke_max, start)
+
+
+def _stopped(result: CellResult, state, message: str, n: int) -> None:
+    finite = bool(np.all(np.isfinite(state.u)) and np.all(np.isfinite(state.v)))
+    blew = "non-finite" in message or "diverged" in message
+    result.outcome = "blew-up" if blew else "refused"
+    result.finite = finite and not blew
+    result.message = message
+    result.steps = n
+
+
+def _finish(result: CellResult, state, mass0: float, ke_max: float, start: float) -> CellResult:
     alive = state.alive
     arrays_finite = all(bool(np.all(np.isfinite(getattr(state, name)[alive])))
                         for name in ("x", "y", "u", "v", "mass", "floe_thickness", "concentration"))
@@ -190,9 +306,37 @@ def run_cell(cell: Cell) -> CellResult:
     if result.outcome == "ok":
         result.ke_growth = ke_max / (0.5 * mass0 * result.speed_bound ** 2)
         result.mass_drift = abs(float(state.mass[alive].sum()) / mass0 - 1.0)
-    result.warnings = sorted(warnings)
     result.wall_s = time.perf_counter() - start
     return result
+
+
+def _run_solver_cell(cell: Cell) -> CellResult:
+    """``cell`` stepped by the solver's DynamicsModel directly (the explicit VP with its guard off)."""
+    result = CellResult(cell.label(), "ok", speed_bound=speed_bound(cell))
+    start = time.perf_counter()
+    state, model = build_cell(cell)
+    mass0 = float(state.mass[state.alive].sum())
+    steps = max(1, int(round(cell.hours * 3600.0 / cell.dt)))
+    ke_max = 0.0
+    warnings: set[str] = set()
+    for n in range(steps):
+        forcing = tidal_forcing(state.n, cell.wind, cell.tide, (n + 0.5) * cell.dt)
+        try:
+            diag = model.step(state, forcing, float(cell.dt))
+        except UnstableError as exc:
+            _stopped(result, state, str(exc), n)
+            break
+        result.steps = n + 1
+        result.max_iterations = max(result.max_iterations, diag.iterations)
+        result.max_substeps = max(result.max_substeps, diag.substeps)
+        result.final_residual = float(diag.residual)
+        result.max_residual = max(result.max_residual, float(diag.residual))
+        warnings.update(_generic(w) for w in diag.warnings)
+        alive = state.alive
+        result.max_speed = max(result.max_speed, float(np.max(np.hypot(state.u[alive], state.v[alive]), initial=0.0)))
+        ke_max = max(ke_max, diag.kinetic_energy)
+    result.warnings = sorted(warnings)
+    return _finish(result, state, mass0, ke_max, start)
 
 
 def _generic(message: str) -> str:
@@ -211,7 +355,9 @@ def explicit_limit(cell: Cell) -> float:
 def matrix(quick: bool) -> list[Cell]:
     """The matrix. The crossing of dt, wind, thickness and concentration runs 100 steps
     per cell (quick: 40) up to 24 h; the tide, disorder and coast cells run 300 steps up
-    to 24 h (quick: 100 steps up to 6 h); the long cells run 30 days (quick: 2 days)."""
+    to 24 h (quick: 100 steps up to 6 h); the long cells run 30 days (quick: 2 days); the
+    last group repeats compact ice (A 1, h 0.3 m) at wind 10 and 40 m/s, and against the
+    coast, with the gradient correction flipped from the default."""
     dts = (10.0, 60.0, 600.0, 3600.0)
     winds = (0.0, 10.0, 40.0)
     thicknesses = (0.01, 0.3, 5.0)
@@ -244,6 +390,15 @@ def matrix(quick: bool) -> list[Cell]:
     for dt in (1800.0, 3600.0):
         cells.append(Cell(dt=dt, wind=15.0, tide=1.0, coast=True, disorder=0.2, hours=24.0 * days, side=side))
     cells.append(Cell(dt=60.0, wind=10.0, method="evp", hours=extra(60.0), side=side))
+    # the gradient correction flipped (off: the solver class's default, the matrix's first run)
+    flipped = not DEFAULTS.gradient_correction
+    for dt in dts:
+        for wind in winds[1:]:
+            cells.append(Cell(dt=dt, wind=wind, thickness=0.3, concentration=1.0, hours=min(24.0, steps * dt / 3600.0),
+                              side=side, gradient_correction=flipped))
+    for dt in (600.0, 3600.0):
+        cells.append(Cell(dt=dt, wind=40.0, thickness=0.3, concentration=1.0, coast=True, hours=extra(dt),
+                          side=side, gradient_correction=flipped))
     return cells
 
 
@@ -305,7 +460,9 @@ def stability_benchmark(quick: bool) -> dict:
     refused = [f"{r.label}: {r.message}" for r in rows if r.outcome == "refused"]
     adapted = [r.label for r in rows if r.max_substeps > 1]
     unconverged = [r.label for r in rows if any("mEVP stopped" in w for w in r.warnings)]
+    redone = [r.label for r in rows if r.redone_steps]
     return {
+        "defaults": {"numerics": DEFAULTS.model_dump(), "physics": cell_scene(cells[0]).physics.model_dump()},
         "cells": len(rows),
         "default_blew_up": len(blown),
         "default_blew_up_cells": blown,
@@ -313,6 +470,10 @@ def stability_benchmark(quick: bool) -> dict:
         "refused": refused,
         "adapted_substeps": len(adapted),
         "mevp_not_converged_cells": len(unconverged),
+        "redone_cells": redone,
+        "unresolved_after_finest_split": [r.label for r in rows if r.unresolved_splits],
+        "free_drift_cells": sum(1 for r in rows if r.free_drift_steps == r.steps and r.steps),
+        "max_final_residual": max((r.final_residual for r in rows if r.outcome == "ok"), default=0.0),
         "max_mass_drift": max((r.mass_drift for r in rows), default=0.0),
         "max_ke_growth": max((r.ke_growth for r in rows if r.outcome == "ok"), default=0.0),
         "explicit_vp": explicit,
@@ -322,11 +483,13 @@ def stability_benchmark(quick: bool) -> dict:
 
 def matrix_markdown(result: dict) -> str:
     """The matrix as a markdown table (for docs/bench/stability.md)."""
-    head = ("| cell | outcome | max speed m/s (bound) | KE / KE bound | mass drift | last mEVP residual m/s "
-            "| max iterations | substeps |\n|---|---|---|---|---|---|---|---|\n")
+    head = ("| cell | outcome | max speed m/s (bound) | KE / KE bound | mass drift | last (largest) mEVP residual m/s "
+            "| max iterations | CFL substeps | free-drift steps | redone steps (largest split) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in result["rows"]:
         lines.append(f"| {r['label']} | {r['outcome']} | {r['max_speed']:.3g} ({r['speed_bound']:.3g}) "
                      f"| {r['ke_growth']:.3g} | {r['mass_drift']:.1e} | {r['final_residual']:.2e} "
-                     f"| {r['max_iterations']} | {r['max_substeps']} |")
+                     f"({r['max_residual']:.2e}) | {r['max_iterations']} | {r['max_substeps']} "
+                     f"| {r['free_drift_steps']}/{r['steps']} | {r['redone_steps']} ({r['largest_split']}) |")
     return head + "\n".join(lines) + "\n"

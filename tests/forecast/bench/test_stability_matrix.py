@@ -1,14 +1,16 @@
 """Reduced stability matrix (issue 7 section 2), run in CI; the full matrix is
-``icedrift bench stability``. Every cell must stay finite and physically bounded with
-the default solver, unsafe steps must be adapted or refused with a message, and the
-plain explicit VP must fail above its stability limit."""
+``icedrift bench stability``. The cells run the forecast's default configuration
+(forecast.scene defaults through forecast.simulation.build_model and ForecastModel.step).
+Every cell must stay finite and physically bounded, unsafe steps must be adapted or
+refused with a message, and the plain explicit VP must fail above its stability limit."""
 from __future__ import annotations
 
 import pytest
 
-from forecast.bench.stability import Cell, explicit_growth, run_cell
+from forecast.bench.stability import DEFAULTS, Cell, build_forecast_cell, explicit_growth, run_cell
+from forecast.scene import Numerics
 
-# side 5 (25 particles) and a few dozen steps per cell keep the whole file under ~30 s
+# side 5 (25 particles) and a few dozen steps per cell keep the whole file to a few seconds
 REDUCED = [
     Cell(dt=10.0, wind=20.0, thickness=0.3, concentration=0.9, hours=10 * 10 / 3600.0, side=5),
     Cell(dt=3600.0, wind=40.0, thickness=0.01, concentration=1.0, hours=6.0, side=5),
@@ -18,11 +20,13 @@ REDUCED = [
     Cell(dt=600.0, wind=40.0, thickness=0.3, concentration=1.0, coast=True, hours=6.0, side=5),
     Cell(dt=3600.0, wind=15.0, tide=1.0, coast=True, disorder=0.2, hours=48.0, side=5),
     Cell(dt=60.0, wind=10.0, method="evp", hours=0.25, side=5),
+    Cell(dt=3600.0, wind=40.0, thickness=0.3, concentration=1.0, coast=True, hours=6.0, side=5,
+         gradient_correction=not DEFAULTS.gradient_correction),
 ]
 
 
 @pytest.mark.parametrize("cell", REDUCED, ids=[c.label() for c in REDUCED])
-def test_default_solver_stays_bounded(cell):
+def test_default_configuration_stays_bounded(cell):
     result = run_cell(cell)
     assert result.outcome == "ok", result.message
     assert result.finite
@@ -31,12 +35,41 @@ def test_default_solver_stays_bounded(cell):
     assert result.ke_growth <= 1.0
     # particle masses are never changed by the dynamics: only rounding of the sum
     assert result.mass_drift < 1e-12
+    # a solve left above the forecast's adaptation limit would have been redone or warned
+    assert result.final_residual <= max(DEFAULTS.mevp_adapt_residual, DEFAULTS.mevp_tolerance)
 
 
-def test_large_step_is_split_with_a_warning():
+def test_cells_run_the_forecast_defaults():
+    """The matrix reads its settings from forecast.scene, so the two cannot drift apart."""
+    defaults = Numerics()
+    _, model = build_forecast_cell(Cell(dt=600.0, side=5))
+    assert model.dynamics.gradient_correction is defaults.gradient_correction
+    assert model.dynamics.kernel == defaults.kernel
+    assert model.dynamics.rheology.tolerance == defaults.mevp_tolerance
+    assert model.dynamics.rheology.max_iterations == defaults.mevp_max_iterations
+    assert model.stress_bound.threshold_m_s == defaults.free_drift_below_m_s
+    assert model.splitter.max_splits == defaults.max_step_splits
+    assert model.thermo is None
+    _, flipped = build_forecast_cell(Cell(dt=600.0, side=5, gradient_correction=not defaults.gradient_correction))
+    assert flipped.dynamics.gradient_correction is not defaults.gradient_correction
+
+
+def test_large_step_is_adapted():
+    """dt 3600 s with 40 m/s wind on thin compact ice: the solver splits the step by its
+    CFL limit (with a warning) and the forecast redoes the unconverged mEVP solve."""
     result = run_cell(Cell(dt=3600.0, wind=40.0, thickness=0.01, concentration=1.0, hours=3.0, side=5))
     assert result.max_substeps > 1
     assert any("substeps" in w for w in result.warnings)
+    assert result.redone_steps >= 1
+    assert result.unresolved_splits == 0
+
+
+def test_weak_ice_runs_as_free_drift():
+    """Sparse thin ice (A 0.01, h 0.01 m): the stress bound skips the rheology in every step."""
+    result = run_cell(Cell(dt=600.0, wind=40.0, thickness=0.01, concentration=0.01, hours=3.0, side=5))
+    assert result.outcome == "ok"
+    assert result.free_drift_steps == result.steps > 0
+    assert result.final_residual == 0.0
 
 
 def test_explicit_vp_is_refused_at_the_seed_step():
