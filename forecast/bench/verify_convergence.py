@@ -50,6 +50,65 @@ def ridging_convergence(quick: bool) -> dict:
     return out
 
 
+ANCHOR = 16000.0  # m, a point inside the compact ridge at every spacing, for the reference lines
+
+
+def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGURES / "ridging_profiles.png") -> dict:
+    """Final hbar profiles and the hourly slope error of the ridging strip (default mEVP
+    numerics, dt 300 s) at ``spacings``; writes ``path``. Returns the final errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+    from forecast.verify.dynamics_ridging import (INITIAL_THICKNESS, ROWS, STRIP_LENGTH, WIND, analytic_slope,
+                                                  fitted_slope)
+    from solver.model import DynamicsModel
+    from solver.params import IceParams
+    from solver.rheology import make_rheology
+
+    params = IceParams(earth_rotation=0.0)
+    expected = analytic_slope(params)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    out = {}
+    for spacing, colour in zip(spacings, ("C0", "C3", "C2")):
+        state = lattice_state(int(round(STRIP_LENGTH / spacing)), ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
+        model = DynamicsModel(params, make_rheology("viscous-plastic"),
+                              walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
+        model.initialise(state)
+        forcing = uniform_forcing(state.n, u_air=WIND)
+        errors = []
+        for _ in range(hours):
+            for _ in range(12):
+                model.step(state, forcing, 300.0)
+            slope, _ = fitted_slope(state.x, state.mean_thickness, state.floe_thickness, state.smoothing_length,
+                                    2.0)
+            errors.append(slope / expected - 1.0)
+        order = np.argsort(state.x)
+        x = state.x[order] / 1e3
+        ax1.plot(x, state.mean_thickness[order], ".", ms=3, color=colour,
+                 label=f"{spacing:g} m, max |u| {np.abs(state.u).max():.0e} m/s")
+        anchor = int(np.argmin(np.abs(state.x - ANCHOR)))
+        ax1.plot(x, state.mean_thickness[anchor] + expected * (state.x[order] - state.x[anchor]), "-", lw=0.8,
+                 color=colour, alpha=0.6)
+        ax2.plot(np.arange(1, hours + 1), 100.0 * np.array(errors), "-", color=colour, label=f"{spacing:g} m")
+        out[f"{spacing:g}"] = round(errors[-1], 4)
+    ax1.set_xlabel("x (km), wall at 20 km")
+    ax1.set_ylabel("mean thickness hbar (m)")
+    ax1.set_title(f"hbar after {hours} h (lines: analytic slope through x = 16 km)", fontsize=10)
+    ax1.legend(fontsize=8)
+    ax2.axhspan(-1.0, 1.0, color="0.9")
+    ax2.set_ylim(-10.0, 20.0)
+    ax2.set_xlabel("hours")
+    ax2.set_ylabel("slope error (%)")
+    ax2.set_title("hourly fitted slope / tau_a (1.059 P0)^-1 - 1 (grey: 1 %)", fontsize=10)
+    ax2.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return out
+
+
 # ---------------------------------------------------------------- Mehlmann box
 def shear_orientation(x, y, shear, box: float, cell: float = 4000.0, smoothing: float = 8000.0,
                       background: float = 24000.0, wall_margin: float = 48000.0, top: float = 0.1) -> np.ndarray:
@@ -144,6 +203,9 @@ def _main() -> None:
 
     name = sys.argv[1] if len(sys.argv) > 1 else "mehlmann"
     quick = "--quick" in sys.argv
+    if name == "ridging-figure":
+        print(json.dumps(ridging_figure(), indent=1))
+        return
     fn = mehlmann_lattices if name == "mehlmann" else ridging_convergence
     print(json.dumps(fn(quick), indent=1))
 

@@ -9,7 +9,7 @@ the balance d sigma11 / dx + tau_a = 0 gives
     d hbar / dx = tau_a / (1.059 P0),   tau_a = rho_a C_a |U_a| U_a.
 
 Measurement (``ridge_run``): hbar is fitted by a straight line over the particles
-in compact ice (A >= 0.999) more than ``margin`` (2) smoothing lengths from the
+in ridged ice (h > h0) more than ``margin`` (2) smoothing lengths from the
 ridge's free upwind edge and from the wall (the Gaussian's weight beyond 2 l is
 exp(-4) = 1.8 %, so the density deficit of a free edge has faded there; at the wall
 the mirror ghosts complete the density), once an hour; the slope is the mean of these fits over
@@ -45,13 +45,14 @@ def analytic_slope(params: IceParams) -> float:
     return tau / (factor * params.ice_strength)
 
 
-def fitted_slope(x: np.ndarray, hbar: np.ndarray, concentration: np.ndarray, smoothing_length: np.ndarray,
+def fitted_slope(x: np.ndarray, hbar: np.ndarray, floe_thickness: np.ndarray, smoothing_length: np.ndarray,
                  margin: float) -> tuple[float, int]:
-    """Least-squares d hbar/dx over the compact ice (A >= 0.999: the analytic slope
-    needs P = P0 hbar, and near the free edge hbar < h0 gives A < 1 and a weaker, steeper
-    ramp) more than ``margin`` of their own smoothing lengths from the upwind edge and
-    from the wall; returns (slope, particles fitted), NaN below two columns' worth."""
-    fit = ((concentration >= 0.999) & (x > x.min() + margin * smoothing_length)
+    """Least-squares d hbar/dx over the ridged ice (h > 1.001 h0: by the ridging rule
+    A = 1 and the ice has yielded in compression; the unridged ice near the free edge
+    stays at hbar = h0, rigid, with its stress inside the yield curve) more than
+    ``margin`` of their own smoothing lengths from the upwind edge and from the wall;
+    returns (slope, particles fitted), NaN below two columns' worth."""
+    fit = ((floe_thickness > 1.001 * INITIAL_THICKNESS) & (x > x.min() + margin * smoothing_length)
            & (x < STRIP_LENGTH - margin * smoothing_length))
     if fit.sum() < 2 * ROWS or np.ptp(x[fit]) <= 0.0:
         return math.nan, int(fit.sum())
@@ -93,7 +94,7 @@ def ridge_run(spacing: float, dt: float = 300.0, tolerance: float = 1e-6, max_it
             iterations.append(diag.iterations)
             capped.append(diag.iterations >= max_iterations)
         hours += 1
-        slope, fitted = fitted_slope(state.x, state.mean_thickness, state.concentration, state.smoothing_length,
+        slope, fitted = fitted_slope(state.x, state.mean_thickness, state.floe_thickness, state.smoothing_length,
                                       margin)
         slopes.append(slope)
         speeds.append(float(np.abs(state.u).max()))
