@@ -116,7 +116,7 @@ class CellResult:
     ke_growth: float = 0.0           # 1, max KE / (0.5 m_total U_bound^2)
     mass_drift: float = 0.0          # 1, |M_end / M_0 - 1|
     final_residual: float = 0.0      # m/s, rms velocity increment of the last pseudo-iteration
-    max_residual: float = 0.0        # m/s, the largest end-of-solve residual of the run
+    max_residual: float = 0.0        # m/s, the largest end-of-solve mEVP residual of the kept (sub)steps
     max_iterations: int = 0
     max_substeps: int = 1            # the solver's CFL substeps of one step
     steps: int = 0
@@ -260,6 +260,7 @@ def run_cell(cell: Cell) -> CellResult:
     book = model.book
     for n in range(steps):
         rheology_before = book.rheology_steps
+        book.max_residual = 0.0  # so that it holds this step's largest solve residual (substeps, splits)
         try:
             model.step(n, float(cell.dt))
         except UnstableConfiguration as exc:
@@ -268,12 +269,14 @@ def run_cell(cell: Cell) -> CellResult:
         result.steps = n + 1
         ran_rheology = model.stress_bound is None or book.rheology_steps > rheology_before
         history = model.dynamics.last_residual_history
+        # the free-drift skip's steps run no mEVP (their residual is the drag solve's)
         result.final_residual = float(history[-1]) if ran_rheology and history.size else 0.0
+        if ran_rheology:
+            result.max_residual = max(result.max_residual, book.max_residual)
         alive = state.alive
         speed2 = state.u[alive] ** 2 + state.v[alive] ** 2
         result.max_speed = max(result.max_speed, float(np.sqrt(np.max(speed2, initial=0.0))))
         ke_max = max(ke_max, 0.5 * float(np.sum(state.mass[alive] * speed2)))
-    result.max_residual = book.max_residual
     result.max_iterations = book.max_solver_iterations
     result.free_drift_steps = book.free_drift_steps
     result.redone_steps = book.split_steps
