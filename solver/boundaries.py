@@ -18,9 +18,60 @@ gradient gives the local normal.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from .boundaries_raster import LandRaster
+
+OUTSIDE = 1e12   # m, signed distance reported outside the raster (counts as open water)
+
+
+@njit(cache=True)
+def _bilinear_at(field, fx, fy, nx, ny):
+    """Bilinear value of ``field`` at fractional cell-centre coordinates (fx, fy),
+    clamped to the raster's edge cells."""
+    i0 = min(max(int(math.floor(fx)), 0), max(nx - 2, 0))
+    j0 = min(max(int(math.floor(fy)), 0), max(ny - 2, 0))
+    i1 = min(i0 + 1, nx - 1)
+    j1 = min(j0 + 1, ny - 1)
+    tx = min(max(fx - i0, 0.0), 1.0)
+    ty = min(max(fy - j0, 0.0), 1.0)
+    return ((1 - tx) * (1 - ty) * field[j0, i0] + tx * (1 - ty) * field[j0, i1]
+            + (1 - tx) * ty * field[j1, i0] + tx * ty * field[j1, i1])
+
+
+@njit(cache=True)
+def coast_sample(x, y, x0, y0, dx, dy, signed, grad_x, grad_y, s_out, nx_out, ny_out):
+    """Signed distance s (m) and unit normal into land (n_x, n_y) at the points, in place:
+    s by bilinear interpolation of ``signed`` between cell centres, n = -grad s / |grad s|
+    from the bilinear gradient fields (0 where the gradient vanishes); outside the raster
+    s = OUTSIDE and n = 0. One pass, no temporaries (small particle sets call it a few
+    times per step)."""
+    ny, nx = signed.shape
+    x_end = x0 + nx * dx
+    y_end = y0 + ny * dy
+    for k in range(x.shape[0]):
+        xk = x[k]
+        yk = y[k]
+        if not (xk >= x0 and xk < x_end and yk >= y0 and yk < y_end):
+            s_out[k] = OUTSIDE
+            nx_out[k] = 0.0
+            ny_out[k] = 0.0
+            continue
+        fx = (xk - x0) / dx - 0.5
+        fy = (yk - y0) / dy - 0.5
+        s_out[k] = _bilinear_at(signed, fx, fy, nx, ny)
+        gx = _bilinear_at(grad_x, fx, fy, nx, ny)
+        gy = _bilinear_at(grad_y, fx, fy, nx, ny)
+        norm = math.hypot(gx, gy)
+        if norm > 0:
+            nx_out[k] = -gx / norm
+            ny_out[k] = -gy / norm
+        else:
+            nx_out[k] = 0.0
+            ny_out[k] = 0.0
 
 
 class CoastField:
@@ -45,20 +96,6 @@ class CoastField:
         self.grad_y = grad_y
         self.any_land = bool(mask.any())
 
-    def _bilinear(self, field, x, y):
-        land = self.land
-        ny, nx = field.shape
-        fx = (x - land.x0) / land.dx - 0.5
-        fy = (y - land.y0) / land.dy - 0.5
-        i0 = np.clip(np.floor(fx).astype(np.int64), 0, max(nx - 2, 0))
-        j0 = np.clip(np.floor(fy).astype(np.int64), 0, max(ny - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        j1 = np.minimum(j0 + 1, ny - 1)
-        tx = np.clip(fx - i0, 0.0, 1.0)
-        ty = np.clip(fy - j0, 0.0, 1.0)
-        return ((1 - tx) * (1 - ty) * field[j0, i0] + tx * (1 - ty) * field[j0, i1]
-                + (1 - tx) * ty * field[j1, i0] + tx * ty * field[j1, i1])
-
     def inside(self, x, y):
         land = self.land
         ny, nx = self.signed.shape
@@ -66,24 +103,22 @@ class CoastField:
                 & (y >= land.y0) & (y < land.y0 + ny * land.dy))
 
     def sample(self, x, y):
-        """(s, n_x, n_y): signed distance (m; +water, -land, large outside the raster)
-        and unit normal into land."""
-        s = np.full(x.shape, 1e12)
-        nx_out = np.zeros(x.shape)
-        ny_out = np.zeros(x.shape)
+        """(s, n_x, n_y): signed distance (m; +water, -land, OUTSIDE = 1e12 outside the
+        raster) and unit normal into land, by ``coast_sample``."""
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        s = np.empty(x.shape)
+        nx_out = np.empty(x.shape)
+        ny_out = np.empty(x.shape)
         if not self.any_land:
+            s.fill(OUTSIDE)
+            nx_out.fill(0.0)
+            ny_out.fill(0.0)
             return s, nx_out, ny_out
-        inside = self.inside(x, y)
-        if inside.any():
-            xi = x[inside]
-            yi = y[inside]
-            s[inside] = self._bilinear(self.signed, xi, yi)
-            gx = self._bilinear(self.grad_x, xi, yi)
-            gy = self._bilinear(self.grad_y, xi, yi)
-            norm = np.hypot(gx, gy)
-            safe = norm > 0
-            nx_out[inside] = np.where(safe, -gx / np.where(safe, norm, 1.0), 0.0)
-            ny_out[inside] = np.where(safe, -gy / np.where(safe, norm, 1.0), 0.0)
+        land = self.land
+        coast_sample(x.reshape(-1), y.reshape(-1), float(land.x0), float(land.y0), float(land.dx),
+                     float(land.dy), self.signed, self.grad_x, self.grad_y, s.reshape(-1), nx_out.reshape(-1),
+                     ny_out.reshape(-1))
         return s, nx_out, ny_out
 
 

@@ -31,10 +31,9 @@ from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
-from .momentum import explicit_acceleration
-from .neighbours import LARGE_FACTOR, build_neighbours, spatial_order
+from .neighbours import LARGE_FACTOR, spatial_order
 from .params import IceParams
-from .sph import gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
+from .small_sets import PARALLEL, SERIAL, Kernels
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -169,6 +168,10 @@ class DynamicsModel:
         state.smoothing_length[idx] = state.reference_smoothing_length[idx] * np.clip(ratio, low, high)
 
     # ------------------------------------------------------------- workspace
+    def _kernels(self, n: int) -> Kernels:
+        """Serial compilations below ``parallel_threshold`` particles (solver.small_sets)."""
+        return SERIAL if n < self.parallel_threshold else PARALLEL
+
     def _cache_valid(self, state) -> bool:
         c = self._cache
         if c is None:
@@ -212,7 +215,7 @@ class DynamicsModel:
             return work
         self._steps_since_refresh = 0
         work.mass[:] = mass
-        density = mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, work.n_real,
+        density = self._kernels(work.n_real).mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, work.n_real,
                                          work.offsets, work.neighbours, self.kind)
         self._derived(state, idx, work, density)
         c.update(x=x.copy(), y=y.copy(), mass=work.mass.copy(), floe_thickness=work.floe_thickness.copy())
@@ -257,7 +260,7 @@ class DynamicsModel:
             if not np.isfinite(l_next).all():
                 break
             l_new = l_next
-            again = mass_density_summation(x, y, mass, l_new, idx.size, offsets, neighbours, self.kind)
+            again = self._kernels(idx.size).mass_density_summation(x, y, mass, l_new, idx.size, offsets, neighbours, self.kind)
         return l_new, again, 0.5 * l_min
 
     def _prepare(self, state: ParticleState) -> Workspace:
@@ -288,8 +291,9 @@ class DynamicsModel:
         l_all = np.concatenate([sl, sl[parent]])
         m_all = np.concatenate([mass, mass[parent]])
         search = l_all * (1.0 + self.neighbour_skin / self.support)
-        offsets, neighbours = build_neighbours(x_all, y_all, search, n, self.kind)
-        density = mass_density_summation(x_all, y_all, m_all, l_all, n, offsets, neighbours, self.kind)
+        kern = self._kernels(n)
+        offsets, neighbours = kern.build_neighbours(x_all, y_all, search, n, self.kind)
+        density = kern.mass_density_summation(x_all, y_all, m_all, l_all, n, offsets, neighbours, self.kind)
         l_min = float(sl.min()) if n else 0.0
         if self.neighbour_skin > 0 and n:
             l_all, density, l_min = self._iterate_smoothing(state, idx, x_all, y_all, m_all, l_all, density,
@@ -306,12 +310,12 @@ class DynamicsModel:
         state.floe_thickness[idx] = floe
         density_all = np.concatenate([density, density[parent]])
         if self.needs_stress and n:
-            dw_x, dw_y = pair_kernel_gradients(x_all, y_all, l_all, n, offsets, neighbours, self.kind)
+            dw_x, dw_y = kern.pair_kernel_gradients(x_all, y_all, l_all, n, offsets, neighbours, self.kind)
             if self.gradient_correction:
-                corr = gradient_correction(x_all, y_all, m_all, density_all, n, offsets, neighbours, dw_x, dw_y)
+                corr = kern.gradient_correction(x_all, y_all, m_all, density_all, n, offsets, neighbours, dw_x, dw_y)
             else:
                 corr = np.tile(np.array([1.0, 0.0, 0.0, 1.0]), (n, 1))
-            mdw_x, mdw_y = mass_weighted_gradients(m_all, n, offsets, neighbours, dw_x, dw_y)
+            mdw_x, mdw_y = kern.mass_weighted_gradients(m_all, n, offsets, neighbours, dw_x, dw_y)
         else:
             dw_x = dw_y = mdw_x = mdw_y = np.zeros(0)
             corr = np.zeros((n, 4))
@@ -480,7 +484,7 @@ class DynamicsModel:
         else:
             tilt_x = np.zeros(idx.size)
             tilt_y = np.zeros(idx.size)
-        bx, by = explicit_acceleration(gathered["u_air"], gathered["v_air"], tilt_x, tilt_y, work.floe_thickness,
+        bx, by = self._kernels(idx.size).explicit_acceleration(gathered["u_air"], gathered["v_air"], tilt_x, tilt_y, work.floe_thickness,
                                        p.air_density * p.air_drag / p.ice_density, idx.size)
         work.bx[:] = bx
         work.by[:] = by

@@ -43,6 +43,23 @@ def explicit_acceleration(u_air, v_air, tilt_x, tilt_y, floe_thickness, air_coef
     return bx, by
 
 
+@njit(cache=True, fastmath=True)
+def explicit_acceleration_serial(u_air, v_air, tilt_x, tilt_y, floe_thickness, air_coefficient, n):
+    """``explicit_acceleration`` on one thread without a thread-pool launch (small sets).
+    The same arithmetic as the parallel compilation, to the bit: that one contracts
+    |U_a|^2 into fma(v, v, u u), which this source order reproduces (a plain serial
+    compilation of the parallel source contracts fma(u, u, v v) and differs in the last
+    bit; tests/solver/test_small_sets.py checks the two agree)."""
+    bx = np.empty(n)
+    by = np.empty(n)
+    for k in range(n):
+        speed = math.sqrt(v_air[k] * v_air[k] + u_air[k] * u_air[k])
+        scale = air_coefficient * speed / floe_thickness[k]
+        bx[k] = tilt_x[k] + scale * u_air[k]
+        by[k] = tilt_y[k] + scale * v_air[k]
+    return bx, by
+
+
 @njit(cache=True, fastmath=True, inline="always")
 def semi_implicit_velocity(uk, vk, u_anchor, v_anchor, u_old, v_old, ax, ay, bx, by,
                            u_water, v_water, water_coefficient, floe_thickness, coriolis,

@@ -1,0 +1,69 @@
+"""The dynamics model's kernels, parallel and serial, chosen by the particle count.
+
+A ``parallel=True`` numba kernel launches a thread-pool region for every ``prange``
+loop, even on one thread: on the workqueue layer (solver/__init__.py) a launch costs
+60-90 us of CPU on the 2-core build machine (docs/bench/pipeline.md, "Seed case
+per-step overhead"), against 2-4 us for the whole serial loop over the seed case's 49
+particles. Below ``DynamicsModel.parallel_threshold`` the model therefore calls the
+serial compilations of the same Python source (``solver.serial.serial_twin``; prange
+runs as range; each particle's arithmetic is the same for these kernels, so results are
+bit-identical, checked by tests/solver/test_small_sets.py).
+
+``build_neighbours`` is itself serial but calls the parallel count and fill passes;
+its twin here is compiled with those names bound to their serial twins.
+"""
+from __future__ import annotations
+
+import types
+from dataclasses import dataclass
+from typing import Callable
+
+from numba import njit
+
+from . import neighbours as _neighbours
+from .momentum import explicit_acceleration, explicit_acceleration_serial
+from .serial import serial_twin
+from .sph import gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
+
+
+def _twin_with(serial_kernel, replaced: dict, **flags):
+    """The serial compilation of ``serial_kernel``'s Python function with the global names
+    in ``replaced`` bound to other dispatchers (its parallel callees' serial twins)."""
+    source = serial_kernel.py_func
+    names = dict(source.__globals__)
+    names.update(replaced)
+    twin = types.FunctionType(source.__code__, names, source.__name__ + "_serial", source.__defaults__,
+                              source.__closure__)
+    twin.__qualname__ = source.__qualname__ + "_serial"
+    twin.__doc__ = source.__doc__
+    twin.__module__ = source.__module__
+    return njit(cache=True, **flags)(twin)
+
+
+_count_serial = serial_twin(_neighbours._count)
+_fill_serial = serial_twin(_neighbours._fill)
+_visit_two_grids_serial = serial_twin(_neighbours._visit_two_grids)
+build_neighbours_serial = _twin_with(_neighbours.build_neighbours, {
+    "_count": _count_serial, "_fill": _fill_serial, "_visit_two_grids": _visit_two_grids_serial})
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The numba kernels one dynamics step calls (signatures of the parallel originals)."""
+
+    build_neighbours: Callable
+    mass_density_summation: Callable
+    pair_kernel_gradients: Callable
+    gradient_correction: Callable
+    mass_weighted_gradients: Callable
+    explicit_acceleration: Callable
+
+
+PARALLEL = Kernels(_neighbours.build_neighbours, mass_density_summation, pair_kernel_gradients,
+                   gradient_correction, mass_weighted_gradients, explicit_acceleration)
+# the density summation keeps its parallel compilation: with fast-math its serial twin
+# sums the neighbours in another order (reassociated, contracted multiply-adds) and
+# differs in the last bits, which the seed case's reproducibility across versions does
+# not allow; the explicit acceleration has a hand-written serial kernel that agrees
+SERIAL = Kernels(build_neighbours_serial, mass_density_summation, serial_twin(pair_kernel_gradients, fastmath=True),
+                 serial_twin(gradient_correction), serial_twin(mass_weighted_gradients), explicit_acceleration_serial)

@@ -1,0 +1,90 @@
+"""Serial kernels for small particle sets agree with the parallel ones to the bit, and the
+numba coast sampler with a numpy transcription of the bilinear interpolation."""
+import numpy as np
+import numba
+import pytest
+
+from solver.boundaries import OUTSIDE, CoastField
+from solver.boundaries_raster import LandRaster
+from solver.small_sets import PARALLEL, SERIAL
+
+
+def _cloud(rng, n, spread=2.0e4):
+    x = rng.uniform(0.0, spread, n)
+    y = rng.uniform(0.0, spread, n)
+    sl = rng.uniform(1500.0, 3500.0, n)
+    sl[: max(1, n // 20)] *= 3.0      # a few large l: the two-grid neighbour search
+    mass = rng.uniform(1e6, 3e6, n)
+    return x, y, sl, mass
+
+
+@pytest.mark.parametrize("kind", [0, 1])
+def test_serial_kernels_bit_identical(kind):
+    """Exact equality (no tolerance): the seed case must not change with the kernel choice."""
+    rng = np.random.default_rng(7 + kind)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        for n in (1, 5, 49, 130):
+            x, y, sl, mass = _cloud(rng, n)
+            n_query = max(1, n - 3)       # the last points act as ghosts (sources only)
+            off_p, nb_p = PARALLEL.build_neighbours(x, y, sl, n_query, kind)
+            off_s, nb_s = SERIAL.build_neighbours(x, y, sl, n_query, kind)
+            assert np.array_equal(off_p, off_s) and np.array_equal(nb_p, nb_s)
+            density = PARALLEL.mass_density_summation(x, y, mass, sl, n_query, off_p, nb_p, kind)
+            assert np.array_equal(density, SERIAL.mass_density_summation(x, y, mass, sl, n_query, off_p, nb_p,
+                                                                         kind))
+            full = np.concatenate([density, density[: n - n_query]])
+            dw_p = PARALLEL.pair_kernel_gradients(x, y, sl, n_query, off_p, nb_p, kind)
+            dw_s = SERIAL.pair_kernel_gradients(x, y, sl, n_query, off_p, nb_p, kind)
+            assert all(np.array_equal(a, b) for a, b in zip(dw_p, dw_s))
+            corr_p = PARALLEL.gradient_correction(x, y, mass, full, n_query, off_p, nb_p, *dw_p)
+            corr_s = SERIAL.gradient_correction(x, y, mass, full, n_query, off_p, nb_p, *dw_p)
+            assert np.array_equal(corr_p, corr_s)
+            mdw_p = PARALLEL.mass_weighted_gradients(mass, n_query, off_p, nb_p, *dw_p)
+            mdw_s = SERIAL.mass_weighted_gradients(mass, n_query, off_p, nb_p, *dw_p)
+            assert all(np.array_equal(a, b) for a, b in zip(mdw_p, mdw_s))
+            u_air, v_air = rng.normal(0.0, 10.0, (2, n))
+            tilt_x, tilt_y = rng.normal(0.0, 1e-5, (2, n))
+            h = rng.uniform(0.05, 2.0, n)
+            b_p = PARALLEL.explicit_acceleration(u_air, v_air, tilt_x, tilt_y, h, 2.1e-3, n)
+            b_s = SERIAL.explicit_acceleration(u_air, v_air, tilt_x, tilt_y, h, 2.1e-3, n)
+            assert np.array_equal(b_p[0], b_s[0]) and np.array_equal(b_p[1], b_s[1])
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _bilinear_numpy(coast, field, x, y):
+    """The interpolation written with numpy arrays (the form the sampler replaced)."""
+    land = coast.land
+    ny, nx = field.shape
+    fx = (x - land.x0) / land.dx - 0.5
+    fy = (y - land.y0) / land.dy - 0.5
+    i0 = np.clip(np.floor(fx).astype(np.int64), 0, max(nx - 2, 0))
+    j0 = np.clip(np.floor(fy).astype(np.int64), 0, max(ny - 2, 0))
+    i1 = np.minimum(i0 + 1, nx - 1)
+    j1 = np.minimum(j0 + 1, ny - 1)
+    tx = np.clip(fx - i0, 0.0, 1.0)
+    ty = np.clip(fy - j0, 0.0, 1.0)
+    return ((1 - tx) * (1 - ty) * field[j0, i0] + tx * (1 - ty) * field[j0, i1]
+            + (1 - tx) * ty * field[j1, i0] + tx * ty * field[j1, i1])
+
+
+def test_coast_sample_matches_numpy_and_a_straight_coast():
+    # land west of x = 10 km on a 1 km raster: s = x - 10 km in the interior, normal (-1, 0)
+    nx, ny, cell = 40, 20, 1000.0
+    centres = (np.arange(nx) + 0.5) * cell
+    signed = np.tile(centres - 10_000.0, (ny, 1))
+    land = LandRaster(0.0, 0.0, cell, cell, (signed < 0).astype(np.uint8), np.abs(signed))
+    coast = CoastField(land)
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-5e3, 45e3, 400), [np.nan]])
+    y = np.concatenate([rng.uniform(-5e3, 25e3, 400), [1e3]])
+    s, n_x, n_y = coast.sample(x, y)
+    inside = coast.inside(x, y)
+    assert np.array_equal(s[inside], _bilinear_numpy(coast, coast.signed, x[inside], y[inside]))
+    assert np.all(s[~inside] == OUTSIDE) and np.all(n_x[~inside] == 0) and np.all(n_y[~inside] == 0)
+    interior = inside & (x > 1500.0) & (x < 38_500.0)
+    # linear field: bilinear interpolation is exact up to rounding of 1e4 m magnitudes (1e-9 m)
+    assert np.allclose(s[interior], x[interior] - 10_000.0, rtol=0, atol=1e-9)
+    assert np.allclose(n_x[interior], -1.0, rtol=0, atol=1e-12) and np.all(n_y[interior] == 0)
