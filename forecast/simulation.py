@@ -34,6 +34,7 @@ from forecast.skips import CHECK_EVERY_S, StepSplitter, StressBound, dynamic_rec
 from forecast.writers.base import IterationInterval, Snapshot, Writer
 from solver.errors import SolverError
 from solver.forcing import DynamicsForcing, ThermoForcing
+from solver.small_sets import first_non_finite_alive
 from solver.state import ParticleState
 from solver.thermo.parameterise import humidity_from_dew_point
 
@@ -42,6 +43,7 @@ AIR_TEMPERATURE = "air_temperature"
 DEW_POINT = "dew_point_temperature"
 SSH = "sea_surface_height_above_geoid"
 SSH_OFFSET_M = 500.0  # m, half the centred-difference span for the sea-surface slope
+CHECKED = ("x", "y", "u", "v", "mass", "floe_thickness")  # finite at active particles after each step
 THERMO_MEMORY = ("surface_temperature", "layer_temperature")  # column-model arrays carried between steps
 OPTIONAL_THERMO = {
     "specific_humidity": "specific_humidity",
@@ -126,6 +128,7 @@ class ForecastModel:
         if splitter is not None:
             self.book.skips["mevp_step_splitting"] = splitter.describe()
         self._angle = None
+        self._saved: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------- geography
     def positions(self):
@@ -208,7 +211,7 @@ class ForecastModel:
         if self.stress_bound is not None and self.stress_bound.free_drift(st, iteration, self.book):
             dynamics = self.free_dynamics
         splitter = self.splitter if dynamics is self.dynamics else None
-        saved = {k: v.copy() for k, v in st.arrays().items()} if splitter is not None else None
+        saved = self._save_state() if splitter is not None else None
         alive_before = st.alive.copy()
         start = iteration * dt
         diag = self._advance(dynamics, iteration, start, dt, refresh_angle=iteration % self.thermo_every == 0)
@@ -235,6 +238,18 @@ class ForecastModel:
                 self.book.warn(str(message))
             self.check_finite(iteration + 1, dt, "thermodynamics")
         self.book.dynamics_steps += 1
+
+    def _save_state(self) -> dict[str, np.ndarray]:
+        """The state before a step the splitter may undo, copied into buffers kept from
+        step to step (allocated again only when an array's shape or dtype changes)."""
+        buffers = self._saved
+        for name, values in self.state.arrays().items():
+            kept = buffers.get(name)
+            if kept is None or kept.shape != values.shape or kept.dtype != values.dtype:
+                buffers[name] = values.copy()
+            else:
+                np.copyto(kept, values)
+        return buffers
 
     def _advance(self, dynamics, iteration: int, start: float, dt: float, refresh_angle: bool = False):
         """One solver step of dt seconds from model time ``start`` (s), forcing at its
@@ -301,7 +316,11 @@ class ForecastModel:
         """Refuse to go on (and so to write NaN products) when an active particle is not finite."""
         st = self.state
         alive = st.alive
-        for name in ("x", "y", "u", "v", "mass", "floe_thickness"):
+        arrays = tuple(getattr(st, name) for name in CHECKED)
+        if alive.dtype == np.bool_ and all(a.dtype == np.float64 for a in arrays):
+            if first_non_finite_alive(alive, arrays) < 0:   # one compiled pass when all is well
+                return
+        for name in CHECKED:
             values = getattr(st, name)[alive]
             if not np.all(np.isfinite(values)):
                 bad = int(np.count_nonzero(~np.isfinite(values)))

@@ -33,11 +33,15 @@ from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import LARGE_FACTOR, spatial_order
 from .params import IceParams
-from .small_sets import PARALLEL, SERIAL, Kernels
+from .small_sets import PARALLEL, SERIAL, Kernels, first_bad_alive, search_cell_length
 from .state import ParticleState
 from .workspace import Workspace
 
 SMOOTHING_PASSES = 2    # fixed-point passes of the smoothing length at a skin-list rebuild
+# checked at alive particles before every step: finite, and (second tuple) > 0
+FINITE_FIELDS = ("x", "y", "lat", "u", "v", "mass", "floe_thickness", "smoothing_length",
+                 "reference_smoothing_length")
+POSITIVE_FIELDS = ("mass", "floe_thickness", "reference_smoothing_length")
 
 
 class DynamicsModel:
@@ -143,21 +147,18 @@ class DynamicsModel:
         for name, arr in state.arrays().items():
             if arr.shape != (n,):
                 raise StateError(f"ParticleState.{name} has shape {arr.shape}, expected ({n},)")
-        alive = state.alive
-        every = bool(alive.all())   # skip the masked copies when no particle is retired
-        for name in ("x", "y", "lat", "u", "v", "mass", "floe_thickness", "smoothing_length",
-                     "reference_smoothing_length"):
-            values = getattr(state, name)
-            if not every:
-                values = values[alive]
-            if not np.isfinite(values).all():
-                raise StateError(f"ParticleState.{name} has non-finite values at alive particles")
-        for name in ("mass", "floe_thickness", "reference_smoothing_length"):
-            values = getattr(state, name)
-            if not every:
-                values = values[alive]
-            if values.size and not values.min() > 0:
-                raise StateError(f"ParticleState.{name} must be > 0 at alive particles")
+        finite = tuple(getattr(state, name) for name in FINITE_FIELDS)
+        positive = tuple(getattr(state, name) for name in POSITIVE_FIELDS)
+        if state.alive.dtype == np.bool_ and all(a.dtype == np.float64 for a in finite + positive):
+            bad_finite, bad_positive = first_bad_alive(state.alive, finite, positive)
+        else:
+            alive = state.alive.astype(bool)
+            bad_finite = next((i for i, a in enumerate(finite) if not np.isfinite(a[alive]).all()), -1)
+            bad_positive = next((i for i, a in enumerate(positive) if a[alive].size and not a[alive].min() > 0), -1)
+        if bad_finite >= 0:
+            raise StateError(f"ParticleState.{FINITE_FIELDS[bad_finite]} has non-finite values at alive particles")
+        if bad_positive >= 0:
+            raise StateError(f"ParticleState.{POSITIVE_FIELDS[bad_positive]} must be > 0 at alive particles")
 
     def _update_smoothing_length(self, state, idx, density):
         if not self.variable_smoothing:
@@ -277,8 +278,7 @@ class DynamicsModel:
             # cells of the search's small-l grid (solver.neighbours.build_neighbours): a few
             # particles with a large l do not coarsen the memory order of the rest
             sl_alive = state.smoothing_length[idx]
-            lcell = min(float(sl_alive.max()),
-                        LARGE_FACTOR * float(np.median(sl_alive[::max(1, sl_alive.size // 4096)])))
+            lcell = float(search_cell_length(sl_alive, LARGE_FACTOR))
             idx = idx[spatial_order(state.x[idx], state.y[idx], self.support * lcell)]
         n = idx.size
         x = state.x[idx]

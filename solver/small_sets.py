@@ -14,10 +14,12 @@ its twin here is compiled with those names bound to their serial twins.
 """
 from __future__ import annotations
 
+import math
 import types
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 from numba import njit
 
 from . import neighbours as _neighbours
@@ -67,3 +69,43 @@ PARALLEL = Kernels(_neighbours.build_neighbours, mass_density_summation, pair_ke
 # not allow; the explicit acceleration has a hand-written serial kernel that agrees
 SERIAL = Kernels(build_neighbours_serial, mass_density_summation, serial_twin(pair_kernel_gradients, fastmath=True),
                  serial_twin(gradient_correction), serial_twin(mass_weighted_gradients), explicit_acceleration_serial)
+
+
+@njit(cache=True)
+def first_non_finite_alive(alive, arrays):
+    """Index of the first array (in the tuple of float64 (n,) arrays) with a non-finite
+    value at an alive particle, or -1."""
+    n = alive.shape[0]
+    for i in range(len(arrays)):
+        values = arrays[i]
+        for k in range(n):
+            if alive[k] and not math.isfinite(values[k]):
+                return i
+    return -1
+
+
+@njit(cache=True)
+def first_bad_alive(alive, finite_arrays, positive_arrays):
+    """Per-step state check in one pass: (i, -1) when finite_arrays[i] has a non-finite
+    value at an alive particle, (-1, i) when positive_arrays[i] has a value <= 0 (or NaN)
+    there, (-1, -1) when the state is clean. The arrays are tuples of float64 (n,) arrays."""
+    bad = first_non_finite_alive(alive, finite_arrays)
+    if bad >= 0:
+        return bad, -1
+    n = alive.shape[0]
+    for i in range(len(positive_arrays)):
+        values = positive_arrays[i]
+        for k in range(n):
+            if alive[k] and not values[k] > 0:
+                return -1, i
+    return -1, -1
+
+
+@njit(cache=True)
+def search_cell_length(smoothing_length, large_factor):
+    """min(max l, large_factor median(l over an even stride of at most ~4096 points)) (m):
+    the smoothing length of the neighbour search's small-l cell grid
+    (solver.neighbours.build_neighbours), in one compiled call."""
+    n = smoothing_length.shape[0]
+    stride = max(1, n // 4096)
+    return min(np.max(smoothing_length), large_factor * np.median(smoothing_length[::stride]))

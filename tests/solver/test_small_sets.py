@@ -88,3 +88,32 @@ def test_coast_sample_matches_numpy_and_a_straight_coast():
     # linear field: bilinear interpolation is exact up to rounding of 1e4 m magnitudes (1e-9 m)
     assert np.allclose(s[interior], x[interior] - 10_000.0, rtol=0, atol=1e-9)
     assert np.allclose(n_x[interior], -1.0, rtol=0, atol=1e-12) and np.all(n_y[interior] == 0)
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("u", np.nan, "ParticleState.u has non-finite values"),
+    ("smoothing_length", np.inf, "ParticleState.smoothing_length has non-finite values"),
+    ("floe_thickness", 0.0, "ParticleState.floe_thickness must be > 0"),
+    ("mass", -1.0, "ParticleState.mass must be > 0"),
+])
+def test_state_check_names_the_field_and_ignores_retired(name, value, message):
+    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+    from solver.errors import StateError
+    from solver.model import DynamicsModel
+    from solver.params import IceParams
+    from solver.rheology import make_rheology
+
+    state = lattice_state(4, 4, 2000.0, 0.35)
+    model = DynamicsModel(IceParams(), make_rheology("free-drift"), neighbour_skin=0.0)
+    model.initialise(state)
+    forcing = uniform_forcing(state.n, u_air=10.0)
+    getattr(state, name)[5] = value
+    state.alive[5] = False                      # a retired particle's values are not checked
+    model.step(state, forcing, 60.0)
+    state.alive[5] = True
+    with pytest.raises(StateError, match=message):
+        model.step(state, forcing, 60.0)
+    # the same verdict through the numpy path (an array that is not float64)
+    setattr(state, "lat", state.lat.astype(np.float32))
+    with pytest.raises(StateError, match=message):
+        model.step(state, forcing, 60.0)
