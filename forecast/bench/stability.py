@@ -20,7 +20,10 @@ kinetic-energy growth (the largest KE of the patch over 0.5 m_total U_bound^2, w
 U_bound the speed bound below: a blow-up exceeds 1, a bounded run stays below),
 the relative mass drift, the last mEVP residual (m/s), the iterations, the solver's
 CFL substeps, the steps the forecast ran as free drift or redid (forecast/skips.py),
-and the warnings. A group of cells repeats the compact-ice crossing with the gradient
+and the warnings. Where the wind blows over still open water long enough (ten
+spin-up times, :func:`steady_free_drift`), the mean speed at the end is compared with
+the steady free-drift speed: a uniform patch reaches it with or without internal
+stress, so falling short means a step that does not converge. A group of cells repeats the compact-ice crossing with the gradient
 correction off (the solver class's own default).
 
 The physical speed bound is |U_tide| + 1.5 sqrt(rho_a C_a / (rho_w C_w)) |U_a| + 0.1 m/s:
@@ -113,6 +116,8 @@ class CellResult:
     finite: bool = True
     max_speed: float = 0.0           # m/s
     speed_bound: float = 0.0         # m/s, the physical bound of the module docstring
+    final_speed: float = 0.0         # m/s, mean ice speed at the end
+    free_drift_speed: float = 0.0    # m/s, steady free drift (steady_free_drift) where the cell reaches it, else 0
     ke_growth: float = 0.0           # 1, max KE / (0.5 m_total U_bound^2)
     mass_drift: float = 0.0          # 1, |M_end / M_0 - 1|
     final_residual: float = 0.0      # m/s, rms velocity increment of the last pseudo-iteration
@@ -137,6 +142,26 @@ class CellResult:
 
 def speed_bound(cell: Cell) -> float:
     return cell.tide + 1.5 * FREE_DRIFT_RATIO * cell.wind + 0.1
+
+
+def steady_free_drift(cell: Cell) -> tuple[float, float]:
+    """The steady free-drift speed (m/s) of ice of the cell's floe thickness h in its
+    wind over still water, and its spin-up time (s), from the default [physics].
+
+    With no internal stress and no turning angle, 0 = tau_a - rho_w C_w |V| V - rho_i h f k x V,
+    tau_a = rho_a C_a |U_a| U_a. Taking the magnitude, |tau_a|^2 = s^2 ((rho_w C_w s)^2 +
+    (rho_i h f)^2) for s = |V|, a quadratic in q = s^2:
+        q = (-(rho_i h f)^2 + sqrt((rho_i h f)^4 + 4 (rho_w C_w)^2 |tau_a|^2)) / (2 (rho_w C_w)^2).
+    The spin-up time is rho_i h / (rho_w C_w s) (V(t) = s tanh(t / that) without Coriolis)."""
+    phys = cell_scene(cell).physics
+    tau = phys.air_density * phys.air_drag * cell.wind ** 2
+    if tau <= 0.0:
+        return 0.0, 0.0
+    drag = phys.water_density * phys.water_drag
+    rotation = phys.ice_density * cell.thickness * 2.0 * 7.2921e-5 * math.sin(math.radians(LATITUDE))
+    q = (-rotation ** 2 + math.sqrt(rotation ** 4 + 4.0 * drag ** 2 * tau ** 2)) / (2.0 * drag ** 2)
+    speed = math.sqrt(q)
+    return speed, phys.ice_density * cell.thickness / (drag * speed)
 
 
 def _patch(cell: Cell):
@@ -249,6 +274,11 @@ def run_cell(cell: Cell) -> CellResult:
     if not cell.check_stability:
         return _run_solver_cell(cell)
     result = CellResult(cell.label(), "ok", speed_bound=speed_bound(cell))
+    steady, spin_up = steady_free_drift(cell)
+    # only uniform wind over still open water has that steady state; ten spin-up times
+    # leave tanh(10) = 1 - 4e-9 of it
+    if not (cell.tide or cell.coast) and steady > 0 and cell.hours * 3600.0 >= 10.0 * spin_up:
+        result.free_drift_speed = steady
     start = time.perf_counter()
     try:
         state, model = build_forecast_cell(cell)
@@ -306,6 +336,8 @@ def _finish(result: CellResult, state, mass0: float, ke_max: float, start: float
     result.finite = result.finite and arrays_finite
     if result.outcome == "ok" and not arrays_finite:
         result.outcome = "blew-up"
+    if result.outcome == "ok" and alive.any():
+        result.final_speed = float(np.mean(np.hypot(state.u[alive], state.v[alive])))
     if result.outcome == "ok":
         result.ke_growth = ke_max / (0.5 * mass0 * result.speed_bound ** 2)
         result.mass_drift = abs(float(state.mass[alive].sum()) / mass0 - 1.0)
@@ -464,6 +496,10 @@ def stability_benchmark(quick: bool) -> dict:
     adapted = [r.label for r in rows if r.max_substeps > 1]
     unconverged = [r.label for r in rows if any("mEVP stopped" in w for w in r.warnings)]
     redone = [r.label for r in rows if r.redone_steps]
+    # 2 %: the steady state is a fixed point of a converged implicit step (the mEVP cells
+    # reach it to 1e-4); more than that is a step that does not converge to it
+    slow = [f"{r.label}: {r.final_speed:.3g} of {r.free_drift_speed:.3g} m/s" for r in rows
+            if r.outcome == "ok" and r.free_drift_speed > 0 and r.final_speed < 0.98 * r.free_drift_speed]
     return {
         "defaults": {"numerics": DEFAULTS.model_dump(), "physics": cell_scene(cells[0]).physics.model_dump()},
         "cells": len(rows),
@@ -474,6 +510,7 @@ def stability_benchmark(quick: bool) -> dict:
         "adapted_substeps": len(adapted),
         "mevp_not_converged_cells": len(unconverged),
         "redone_cells": redone,
+        "below_steady_free_drift": slow,
         "unresolved_after_finest_split": [r.label for r in rows if r.unresolved_splits],
         "free_drift_cells": sum(1 for r in rows if r.free_drift_steps == r.steps and r.steps),
         "max_final_residual": max((r.final_residual for r in rows if r.outcome == "ok"), default=0.0),
@@ -487,12 +524,14 @@ def stability_benchmark(quick: bool) -> dict:
 def matrix_markdown(result: dict) -> str:
     """The matrix as a markdown table (for docs/bench/stability.md)."""
     head = ("| cell | outcome | max speed m/s (bound) | KE / KE bound | mass drift | last (largest) mEVP residual m/s "
-            "| max iterations | CFL substeps | free-drift steps | redone steps (largest split) |\n"
-            "|---|---|---|---|---|---|---|---|---|---|\n")
+            "| max iterations | CFL substeps | free-drift steps | redone steps (largest split) "
+            "| end speed / steady free drift |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in result["rows"]:
         lines.append(f"| {r['label']} | {r['outcome']} | {r['max_speed']:.3g} ({r['speed_bound']:.3g}) "
                      f"| {r['ke_growth']:.3g} | {r['mass_drift']:.1e} | {r['final_residual']:.2e} "
                      f"({r['max_residual']:.2e}) | {r['max_iterations']} | {r['max_substeps']} "
-                     f"| {r['free_drift_steps']}/{r['steps']} | {r['redone_steps']} ({r['largest_split']}) |")
+                     f"| {r['free_drift_steps']}/{r['steps']} | {r['redone_steps']} ({r['largest_split']}) "
+                     f"| {r['final_speed'] / r['free_drift_speed'] if r['free_drift_speed'] else float('nan'):.4g} |")
     return head + "\n".join(lines) + "\n"

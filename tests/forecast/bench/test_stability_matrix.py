@@ -85,3 +85,25 @@ def test_explicit_vp_fails_above_its_limit_only():
     assert below["peak_growth"] <= 1.0 + 1e-9
     # far above the limit it grows by orders of magnitude before the plastic cap holds it
     assert above["peak_growth"] > 1e3
+
+
+def test_free_drift_skip_reaches_steady_free_drift_at_the_default_step():
+    """At the default dt (60 s) ice skipped to free drift reaches the analytic steady
+    free-drift speed (forecast.bench.stability.steady_free_drift)."""
+    for thickness in (0.01, 0.3, 5.0):
+        cell = Cell(dt=DEFAULTS.dt_dynamics, wind=40.0, thickness=thickness, concentration=0.01, hours=6.0, side=5)
+        result = run_cell(cell)
+        assert result.free_drift_steps == result.steps
+        assert result.free_drift_speed > 0
+        # 0.2 %: the 2-pass lagged drag at dt 60 s leaves 0.09 % for 1 cm ice (drag number 25)
+        assert abs(result.final_speed / result.free_drift_speed - 1.0) < 2e-3, thickness
+
+
+@pytest.mark.xfail(strict=True, reason="free drift's 2-pass lagged water drag (solver/momentum.py free_drift_update, "
+                   "solver/free_drift_fast.py) does not converge when dt c_w |V| / (rho_i h) >> 1: 1 cm ice at dt 3600 s and 40 m/s stays "
+                   "at 0.011 m/s instead of 0.665 (docs/bench/stability.md)")
+def test_free_drift_skip_reaches_steady_free_drift_at_long_steps():
+    result = run_cell(Cell(dt=3600.0, wind=40.0, thickness=0.01, concentration=0.01, hours=24.0, side=5))
+    assert result.free_drift_steps == result.steps
+    # 2 %: as in the bench's summary (a converged implicit step has the steady state as its fixed point)
+    assert result.final_speed > 0.98 * result.free_drift_speed
