@@ -13,7 +13,6 @@ recorded in docs/solver.md ("1-D ridging" and "The Mehlmann box figure").
 """
 from __future__ import annotations
 
-import math
 import os
 import time
 from pathlib import Path
