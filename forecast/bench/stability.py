@@ -533,5 +533,10 @@ def matrix_markdown(result: dict) -> str:
                      f"| {r['ke_growth']:.3g} | {r['mass_drift']:.1e} | {r['final_residual']:.2e} "
                      f"({r['max_residual']:.2e}) | {r['max_iterations']} | {r['max_substeps']} "
                      f"| {r['free_drift_steps']}/{r['steps']} | {r['redone_steps']} ({r['largest_split']}) "
-                     f"| {r['final_speed'] / r['free_drift_speed'] if r['free_drift_speed'] else float('nan'):.4g} |")
+                     f"| {f'{r_ratio:.4g}' if (r_ratio := _ratio(r)) is not None else '-'} |")
     return head + "\n".join(lines) + "\n"
+
+
+def _ratio(row: dict) -> float | None:
+    """End speed over steady free drift, or None where the cell does not reach it."""
+    return row["final_speed"] / row["free_drift_speed"] if row["free_drift_speed"] else None
