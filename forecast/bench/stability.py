@@ -23,8 +23,9 @@ CFL substeps, the steps the forecast ran as free drift or redid (forecast/skips.
 and the warnings. Where the wind blows over still open water long enough (ten
 spin-up times, :func:`steady_free_drift`), the mean speed at the end is compared with
 the steady free-drift speed: a uniform patch reaches it with or without internal
-stress, so falling short means a step that does not converge. A group of cells repeats the compact-ice crossing with the gradient
-correction off (the solver class's own default).
+stress, so falling short means a step that does not converge. A group of cells
+repeats the compact-ice crossing with the gradient correction off (the solver class's
+own default).
 
 The physical speed bound is |U_tide| + 1.5 sqrt(rho_a C_a / (rho_w C_w)) |U_a| + 0.1 m/s:
 free drift without Coriolis is sqrt(rho_a C_a / (rho_w C_w)) |U_a| = 1.66 % of the wind

@@ -99,9 +99,10 @@ def test_free_drift_skip_reaches_steady_free_drift_at_the_default_step():
         assert abs(result.final_speed / result.free_drift_speed - 1.0) < 2e-3, thickness
 
 
-@pytest.mark.xfail(strict=True, reason="free drift's 2-pass lagged water drag (solver/momentum.py free_drift_update, "
-                   "solver/free_drift_fast.py) does not converge when dt c_w |V| / (rho_i h) >> 1: 1 cm ice at dt 3600 s and 40 m/s stays "
-                   "at 0.011 m/s instead of 0.665 (docs/bench/stability.md)")
+@pytest.mark.xfail(strict=True, reason="free drift's 2-pass lagged water drag (solver/momentum.py "
+                   "free_drift_update, solver/free_drift_fast.py) does not converge when "
+                   "dt c_w |V| / (rho_i h) >> 1: 1 cm ice at dt 3600 s and 40 m/s stays at 0.011 m/s "
+                   "instead of 0.665 (docs/bench/stability.md)")
 def test_free_drift_skip_reaches_steady_free_drift_at_long_steps():
     result = run_cell(Cell(dt=3600.0, wind=40.0, thickness=0.01, concentration=0.01, hours=24.0, side=5))
     assert result.free_drift_steps == result.steps
