@@ -26,6 +26,7 @@ from numba import njit
 from .boundaries_raster import LandRaster
 
 OUTSIDE = 1e12   # m, signed distance reported outside the raster (counts as open water)
+PUSH_PASSES = 4  # re-checks of a particle pushed off land (a corner can need more than one)
 
 
 @njit(cache=True)
@@ -42,6 +43,23 @@ def _bilinear_at(field, fx, fy, nx, ny):
             + (1 - tx) * ty * field[j1, i0] + tx * ty * field[j1, i1])
 
 
+@njit(cache=True, inline="always")
+def _sample_point(xk, yk, x0, y0, dx, dy, signed, grad_x, grad_y):
+    """(s, n_x, n_y) at one point (see ``coast_sample``)."""
+    ny, nx = signed.shape
+    if not (xk >= x0 and xk < x0 + nx * dx and yk >= y0 and yk < y0 + ny * dy):
+        return OUTSIDE, 0.0, 0.0
+    fx = (xk - x0) / dx - 0.5
+    fy = (yk - y0) / dy - 0.5
+    s = _bilinear_at(signed, fx, fy, nx, ny)
+    gx = _bilinear_at(grad_x, fx, fy, nx, ny)
+    gy = _bilinear_at(grad_y, fx, fy, nx, ny)
+    norm = math.hypot(gx, gy)
+    if norm > 0:
+        return s, -gx / norm, -gy / norm
+    return s, 0.0, 0.0
+
+
 @njit(cache=True)
 def coast_sample(x, y, x0, y0, dx, dy, signed, grad_x, grad_y, s_out, nx_out, ny_out):
     """Signed distance s (m) and unit normal into land (n_x, n_y) at the points, in place:
@@ -49,29 +67,39 @@ def coast_sample(x, y, x0, y0, dx, dy, signed, grad_x, grad_y, s_out, nx_out, ny
     from the bilinear gradient fields (0 where the gradient vanishes); outside the raster
     s = OUTSIDE and n = 0. One pass, no temporaries (small particle sets call it a few
     times per step)."""
-    ny, nx = signed.shape
-    x_end = x0 + nx * dx
-    y_end = y0 + ny * dy
     for k in range(x.shape[0]):
-        xk = x[k]
-        yk = y[k]
-        if not (xk >= x0 and xk < x_end and yk >= y0 and yk < y_end):
-            s_out[k] = OUTSIDE
-            nx_out[k] = 0.0
-            ny_out[k] = 0.0
-            continue
-        fx = (xk - x0) / dx - 0.5
-        fy = (yk - y0) / dy - 0.5
-        s_out[k] = _bilinear_at(signed, fx, fy, nx, ny)
-        gx = _bilinear_at(grad_x, fx, fy, nx, ny)
-        gy = _bilinear_at(grad_y, fx, fy, nx, ny)
-        norm = math.hypot(gx, gy)
-        if norm > 0:
-            nx_out[k] = -gx / norm
-            ny_out[k] = -gy / norm
-        else:
-            nx_out[k] = 0.0
-            ny_out[k] = 0.0
+        s_out[k], nx_out[k], ny_out[k] = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
+
+
+@njit(cache=True)
+def coast_limit_velocity(x, y, u, v, margin, dt, x0, y0, dx, dy, signed, grad_x, grad_y, limited):
+    """Velocity into the coast capped so that a particle reaches at most the margin within
+    dt: with V_n = V . n and cap = (s - margin) / dt, V -= max(V_n - cap, 0) n where the
+    normal is defined (|n| > 0.5); limited[k] set where capped (in place)."""
+    for k in range(x.shape[0]):
+        s, nxk, nyk = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
+        normal = u[k] * nxk + v[k] * nyk
+        cap = (s - margin[k]) / dt
+        hit = normal > cap and math.hypot(nxk, nyk) > 0.5
+        excess = normal - cap if hit else 0.0
+        u[k] = u[k] - excess * nxk
+        v[k] = v[k] - excess * nyk
+        if hit:
+            limited[k] = True
+
+
+@njit(cache=True)
+def coast_enforce_positions(x, y, margin, passes, x0, y0, dx, dy, signed, grad_x, grad_y):
+    """Particles closer to land than margin / 2 (or on it) pushed back along the normal to
+    the margin, s -> margin, re-checked up to ``passes`` times (in place)."""
+    for k in range(x.shape[0]):
+        for _ in range(passes):
+            s, nxk, nyk = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
+            if not (s < 0.5 * margin[k] and math.hypot(nxk, nyk) > 0.5):
+                break
+            push = margin[k] - s
+            x[k] -= push * nxk
+            y[k] -= push * nyk
 
 
 class CoastField:
@@ -115,11 +143,15 @@ class CoastField:
             nx_out.fill(0.0)
             ny_out.fill(0.0)
             return s, nx_out, ny_out
-        land = self.land
-        coast_sample(x.reshape(-1), y.reshape(-1), float(land.x0), float(land.y0), float(land.dx),
-                     float(land.dy), self.signed, self.grad_x, self.grad_y, s.reshape(-1), nx_out.reshape(-1),
+        coast_sample(x.reshape(-1), y.reshape(-1), *self.raster_args(), s.reshape(-1), nx_out.reshape(-1),
                      ny_out.reshape(-1))
         return s, nx_out, ny_out
+
+    def raster_args(self):
+        """(x0, y0, dx, dy, signed, grad_x, grad_y): the raster as the kernels take it."""
+        land = self.land
+        return (float(land.x0), float(land.y0), float(land.dx), float(land.dy), self.signed, self.grad_x,
+                self.grad_y)
 
 
 class Boundaries:
@@ -196,14 +228,7 @@ class Boundaries:
                 vel[hit_high] = high_cap[hit_high]
                 limited |= hit_low | hit_high
         if self.coast is not None and self.coast.any_land:
-            s, nx, ny = self.coast.sample(x, y)
-            normal = u * nx + v * ny
-            cap = (s - margin) / dt
-            hit = (normal > cap) & (np.hypot(nx, ny) > 0.5)
-            excess = np.where(hit, normal - cap, 0.0)
-            u -= excess * nx
-            v -= excess * ny
-            limited |= hit
+            coast_limit_velocity(x, y, u, v, margin, float(dt), *self.coast.raster_args(), limited)
         return int(np.count_nonzero(limited))
 
     def enforce_positions(self, x, y, smoothing_length):
@@ -214,14 +239,7 @@ class Boundaries:
             np.clip(x, x0 + margin, x1 - margin, out=x)
             np.clip(y, y0 + margin, y1 - margin, out=y)
         if self.coast is not None and self.coast.any_land:
-            for _ in range(4):
-                s, nx, ny = self.coast.sample(x, y)
-                bad = (s < 0.5 * margin) & (np.hypot(nx, ny) > 0.5)
-                if not bad.any():
-                    break
-                push = margin[bad] - s[bad]
-                x[bad] -= push * nx[bad]
-                y[bad] -= push * ny[bad]
+            coast_enforce_positions(x, y, margin, PUSH_PASSES, *self.coast.raster_args())
 
     def outside_open_boundary(self, x, y):
         """Boolean mask of points outside the open boundary (to be retired)."""

@@ -117,3 +117,59 @@ def test_state_check_names_the_field_and_ignores_retired(name, value, message):
     setattr(state, "lat", state.lat.astype(np.float32))
     with pytest.raises(StateError, match=message):
         model.step(state, forcing, 60.0)
+
+
+def _limit_numpy(coast, x, y, u, v, margin, dt):
+    s, nx, ny = coast.sample(x, y)
+    normal = u * nx + v * ny
+    cap = (s - margin) / dt
+    hit = (normal > cap) & (np.hypot(nx, ny) > 0.5)
+    excess = np.where(hit, normal - cap, 0.0)
+    return u - excess * nx, v - excess * ny, hit
+
+
+def _enforce_numpy(coast, x, y, margin):
+    x, y = x.copy(), y.copy()
+    for _ in range(4):
+        s, nx, ny = coast.sample(x, y)
+        bad = (s < 0.5 * margin) & (np.hypot(nx, ny) > 0.5)
+        if not bad.any():
+            break
+        push = margin[bad] - s[bad]
+        x[bad] -= push * nx[bad]
+        y[bad] -= push * ny[bad]
+    return x, y
+
+
+def test_coast_limit_and_push_match_numpy_on_a_real_shaped_coast():
+    """A bay with a corner (land west of 10 km and south of 5 km): the compiled velocity
+    cap and push-off-land agree exactly with the array formulation, every particle ends
+    in water at least half its margin from the coast, none is capped twice."""
+    from solver.boundaries import Boundaries
+
+    nx, ny, cell = 60, 40, 500.0
+    xc = (np.arange(nx) + 0.5) * cell
+    yc = (np.arange(ny) + 0.5) * cell
+    gx, gy = np.meshgrid(xc, yc)
+    signed = np.minimum(gx - 10_000.0, gy - 5_000.0)
+    land = LandRaster(0.0, 0.0, cell, cell, (signed < 0).astype(np.uint8), np.abs(signed))
+    bounds = Boundaries(land=land)
+    coast = bounds.coast
+    rng = np.random.default_rng(11)
+    x = rng.uniform(6e3, 25e3, 500)
+    y = rng.uniform(2e3, 18e3, 500)
+    u, v = rng.normal(0.0, 0.5, (2, 500))
+    sl = np.full(500, 2000.0)
+    margin = bounds.margin_fraction * sl
+    ue, ve, hit = _limit_numpy(coast, x, y, u, v, margin, 60.0)
+    uk, vk = u.copy(), v.copy()
+    count = bounds.limit_velocity(x.copy(), y.copy(), uk, vk, sl, 60.0)
+    assert count == int(hit.sum()) > 0
+    assert np.array_equal(uk, ue) and np.array_equal(vk, ve)
+    xe, ye = _enforce_numpy(coast, x, y, margin)
+    xk, yk = x.copy(), y.copy()
+    bounds.enforce_positions(xk, yk, sl)
+    assert np.array_equal(xk, xe) and np.array_equal(yk, ye)
+    assert not np.array_equal(xk, x)               # some particles started on land
+    s_after, _, _ = coast.sample(xk, yk)
+    assert np.all(s_after >= 0.5 * margin)
