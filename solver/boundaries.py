@@ -102,6 +102,34 @@ def coast_enforce_positions(x, y, margin, passes, x0, y0, dx, dy, signed, grad_x
             y[k] -= push * nyk
 
 
+@njit(cache=True)
+def coast_ghost_candidates(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y, s_out, nx_out, ny_out, mask):
+    """``coast_sample`` at the points, and mask[k] = s < radius[k] with a defined normal
+    (|n| > 0.5): the particles that get a mirror ghost across the coast. Returns their
+    number."""
+    count = 0
+    for k in range(x.shape[0]):
+        s, nxk, nyk = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
+        s_out[k] = s
+        nx_out[k] = nxk
+        ny_out[k] = nyk
+        near = s < radius[k] and math.hypot(nxk, nyk) > 0.5
+        mask[k] = near
+        if near:
+            count += 1
+    return count
+
+
+@njit(cache=True)
+def outside_box(x, y, x0, y0, x1, y1, out):
+    """out[k] = the point is outside [x0, x1] x [y0, y1] or not finite (in place)."""
+    for k in range(x.shape[0]):
+        xk = x[k]
+        yk = y[k]
+        out[k] = (xk < x0 or xk > x1 or yk < y0 or yk > y1 or not math.isfinite(xk)
+                  or not math.isfinite(yk))
+
+
 class CoastField:
     """Signed distance to the coast (m) and the unit normal pointing into land, at points."""
 
@@ -204,9 +232,12 @@ class Boundaries:
                 for mask_y, gy in near_y:
                     add(mask_x & mask_y, gx, gy, -1.0, 0.0, -1.0)
         if self.coast is not None and self.coast.any_land:
-            s, nx, ny = self.coast.sample(x, y)
-            mask = (s < radius) & (np.hypot(nx, ny) > 0.5)
-            add(mask, x + 2 * s * nx, y + 2 * s * ny, 1 - 2 * nx * nx, -2 * nx * ny, 1 - 2 * ny * ny)
+            s, nx, ny = np.empty(x.shape), np.empty(x.shape), np.empty(x.shape)
+            mask = np.empty(x.shape, np.bool_)
+            radius = np.ascontiguousarray(np.broadcast_to(radius, x.shape), dtype=np.float64)
+            if coast_ghost_candidates(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
+                                      radius, *self.coast.raster_args(), s, nx, ny, mask):
+                add(mask, x + 2 * s * nx, y + 2 * s * ny, 1 - 2 * nx * nx, -2 * nx * ny, 1 - 2 * ny * ny)
         if not parents:
             return np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 3))
         return (np.concatenate(parents).astype(np.int64), np.concatenate(gxs), np.concatenate(gys),
@@ -246,4 +277,7 @@ class Boundaries:
         if self.open_boundary is None:
             return np.zeros(x.shape, bool)
         x0, y0, x1, y1 = self.open_boundary
-        return (x < x0) | (x > x1) | (y < y0) | (y > y1) | ~np.isfinite(x) | ~np.isfinite(y)
+        out = np.empty(x.shape, np.bool_)
+        outside_box(np.ascontiguousarray(x, np.float64).reshape(-1), np.ascontiguousarray(y, np.float64).reshape(-1),
+                    x0, y0, x1, y1, out.reshape(-1))
+        return out

@@ -33,7 +33,7 @@ from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import LARGE_FACTOR, spatial_order
 from .params import IceParams
-from .small_sets import PARALLEL, SERIAL, Kernels, first_bad_alive, search_cell_length
+from .small_sets import PARALLEL, SERIAL, Kernels, first_bad_alive, scatter_smoothing_length, search_cell_length
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -165,6 +165,10 @@ class DynamicsModel:
             state.smoothing_length[idx] = state.reference_smoothing_length[idx]
             return
         low, high = self.smoothing_bounds
+        arrays = (state.smoothing_length, state.reference_smoothing_length, state.reference_mass_density, density)
+        if all(a.dtype == np.float64 and a.ndim == 1 for a in arrays):
+            scatter_smoothing_length(*arrays, np.asarray(idx, np.int64), low, high)
+            return
         ratio = np.sqrt(state.reference_mass_density[idx] / density)
         state.smoothing_length[idx] = state.reference_smoothing_length[idx] * np.clip(ratio, low, high)
 

@@ -109,3 +109,19 @@ def search_cell_length(smoothing_length, large_factor):
     n = smoothing_length.shape[0]
     stride = max(1, n // 4096)
     return min(np.max(smoothing_length), large_factor * np.median(smoothing_length[::stride]))
+
+
+@njit(cache=True)
+def scatter_smoothing_length(smoothing_length, reference_smoothing_length, reference_density, density, index,
+                             low, high):
+    """Seed eq. 10 at the particles ``index`` (in place): l = l0 clip((M0 / M)^(1/2), low,
+    high), with M the summation density in the order of ``index`` (NaN stays NaN, as in
+    numpy's clip)."""
+    for p in range(index.shape[0]):
+        k = index[p]
+        ratio = math.sqrt(reference_density[k] / density[p])
+        if ratio < low:
+            ratio = low
+        elif ratio > high:
+            ratio = high
+        smoothing_length[k] = reference_smoothing_length[k] * ratio
