@@ -18,9 +18,8 @@ workspace are in cell order, k with i = idx[k]) can do all of it:
       tilt (from currents: dU_w/dt + f k x U_w; from the sea-surface height: -g grad xi;
       or none), b = tilt + rho_a C_a |U_a| U_a / (rho_i h), and the current at the
       end of the step U_w + (dt/2) dU_w/dt (``solver.momentum``);
-    - the semi-implicit update of ``solver.momentum.semi_implicit_velocity`` with
-      beta = 0, gamma = 1 and ``picard_passes`` re-evaluations of the drag speed,
-      exactly as ``solver.momentum.free_drift_update``;
+    - the free-drift update ``solver.momentum.free_drift_velocity`` (drag speed at the
+      new velocity, by Newton), exactly as ``solver.momentum.free_drift_update``;
     - x^{n+1} = x^n + dt V^{n+1}, the largest displacement since the lists were
       built (Verlet skin) and in this step, and the count outside the open boundary.
     Nothing is written to the particle state, so the caller can still fall back to
@@ -45,7 +44,7 @@ from numba import njit, prange
 
 from .diagnostics import StepDiagnostics, fill_totals
 from .errors import UnstableError
-from .momentum import semi_implicit_velocity
+from .momentum import free_drift_velocity
 from .rheology.free_drift import FreeDrift
 from .serial import serial_twin
 from .sph import mass_density_summation
@@ -59,7 +58,7 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
                     cache_x, cache_y, cache_mass, cache_floe, x_built, y_built, lat_seen, coriolis,
                     u_air, v_air, u_water, v_water, dudt, dvdt, ssh_x, ssh_y, tilt_mode,
                     two_omega, gravity, air_coefficient, water_coefficient, cos_turn, sin_turn,
-                    dt, picard_passes, box, use_box, out_x, out_y, out_u, out_v):
+                    dt, box, use_box, out_x, out_y, out_u, out_v):
     """Pass 1 (see the module docstring), in state order: every array is indexed by the
     particle's state index i, ``member`` marks the particles the lists were built for.
     Writes the new positions and velocities of the alive members into out_x, out_y,
@@ -141,15 +140,8 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
         by = tilt_y + scale * va
         uw_end = uw + half_dt * du
         vw_end = vw + half_dt * dv
-        up = ui
-        vp = vi
-        last = 0.0
-        for _ in range(picard_passes):
-            unew, vnew = semi_implicit_velocity(up, vp, ui, vi, ui, vi, 0.0, 0.0, bx, by, uw_end, vw_end,
-                                                water_coefficient, hi, f, cos_turn, sin_turn, 0.0, 1.0, dt)
-            last = (unew - up) ** 2 + (vnew - vp) ** 2
-            up = unew
-            vp = vnew
+        up, vp, last = free_drift_velocity(ui, vi, bx, by, uw_end, vw_end, water_coefficient, hi, f,
+                                           cos_turn, sin_turn, dt)
         residual += last
         if not (math.isfinite(up) and math.isfinite(vp)):
             bad_velocity += 1
@@ -306,14 +298,14 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
         scratch["mass"], scratch["floe_thickness"], scratch["x_built"], scratch["y_built"], scratch["lat"],
         scratch["coriolis"], *arrays,
         _TILT[p.tilt], 2.0 * p.earth_rotation, p.gravity, p.air_density * p.air_drag / p.ice_density,
-        work.water_coefficient, work.cos_turn, work.sin_turn, dt, int(model.rheology.picard_passes),
+        work.water_coefficient, work.cos_turn, work.sin_turn, dt,
         _NO_BOX if box is None else np.array(box), box is not None, nxt[0], nxt[1], nxt[2], nxt[3])
     if stale or bad_state or bad_forcing or not cfl_before <= model.max_cfl:
         return None
     if bad_velocity:
         raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
                             f"{model.rheology.name!r}; reduce dt or use method 'mevp'")
-    diag = StepDiagnostics(iterations=int(model.rheology.picard_passes), residual=math.sqrt(residual / n),
+    diag = StepDiagnostics(iterations=1, residual=math.sqrt(residual / n),
                            kinetic_energy=0.5 * energy2, total_mass=total_mass, momentum_x=momentum_x,
                            momentum_y=momentum_y, cfl=cfl_after, neighbour_count=float(work.neighbours.shape[0] / n))
     model.last_residual_history = np.zeros(1)

@@ -11,7 +11,8 @@ solvers, solves per particle the 2 x 2 system
     beta (V' - V^p) + gamma (V' - V^n) = dt [ a_sigma + b + (c_w/M) R (U_w - V')
                                              - f k x (V' + V_old) / 2 ]
 
-with c_w = A rho_w C_w |U_w - V^p| lagged, b = tilt + tau_a / M, and a_sigma the
+with c_w = A rho_w C_w |U_w - V^p| lagged (free drift: at V', solved by Newton in
+``free_drift_velocity``), b = tilt + tau_a / M, and a_sigma the
 stress divergence per unit mass. Crank-Nicolson Coriolis is a rotation with
 exactly unit amplitude, so an inertial oscillation neither grows nor decays; the
 implicit drag is unconditionally stable. At a steady state the update reproduces
@@ -82,27 +83,73 @@ def semi_implicit_velocity(uk, vk, u_anchor, v_anchor, u_old, v_old, ax, ay, bx,
     return (diag * rhs_x + off * rhs_y) * inv, (diag * rhs_y - off * rhs_x) * inv
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+#: Newton steps at most for the free-drift drag speed (converges in 3-6 from the start below)
+FREE_DRIFT_NEWTON_STEPS = 30
+#: relative change of the drag speed at which the Newton iteration stops (near rounding)
+FREE_DRIFT_NEWTON_TOLERANCE = 1e-14
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def free_drift_velocity(un, vn, bx, by, u_water, v_water, water_coefficient, floe_thickness, coriolis,
+                        cos_turn, sin_turn, dt):
+    """One free-drift step (beta = 0, gamma = 1 above) with the water drag implicit in its
+    speed too: c_w = A rho_w C_w |U_w - V'| at the new velocity, not lagged. Returns
+    (u', v', |ds|^2) in m/s and (m/s)^2, the last Newton change of the drag speed squared.
+
+    With W = V' - U_w (relative velocity), q = dt rho_w C_w / (rho_i h) (1/(m/s)) and
+    g = dt f / 2, the update above is M W = r with M = a I + c k x, a = 1 + q s cos(theta),
+    c = q s sin(theta) + g, s = |W| and
+        r = V^n - U_w + dt b - g k x (U_w + V^n),
+    so s solves s^2 (a^2 + c^2) = |r|^2: a quartic with positive coefficients for
+    theta, f >= 0 (increasing and convex for s > 0), solved by Newton from the root of
+    s (1 + q s) = |r|, then W = (a r - c k x r) / (a^2 + c^2). Lagging s instead (re-evaluated
+    a fixed number of times) converges only as 1 - 2 / (q s) per step when q s >> 1 (thin ice at
+    long steps: docs/bench/stability.md), and reaches the same V' when it converges.
+    """
+    q = dt * water_coefficient / floe_thickness
+    g = 0.5 * dt * coriolis
+    rx = un - u_water + dt * bx + g * (v_water + vn)
+    ry = vn - v_water + dt * by - g * (u_water + un)
+    r = math.sqrt(rx * rx + ry * ry)
+    if not r < math.inf:           # overflowed or NaN forcing: a non-finite velocity the caller refuses
+        return math.nan, math.nan, 0.0
+    s = 2.0 * r / (1.0 + math.sqrt(1.0 + 4.0 * q * r))
+    change = 0.0
+    for _ in range(FREE_DRIFT_NEWTON_STEPS):
+        a = 1.0 + q * s * cos_turn
+        c = q * s * sin_turn + g
+        value = s * s * (a * a + c * c) - r * r
+        slope = 2.0 * s * (a * a + c * c) + 2.0 * s * s * q * (a * cos_turn + c * sin_turn)
+        if not (0.0 < slope < math.inf):   # only where s^4 q^2 overflows (|r| > ~1e150 m/s)
+            break
+        step = value / slope
+        s_new = max(s - step, 0.0)
+        change = s_new - s
+        s = s_new
+        if abs(change) <= FREE_DRIFT_NEWTON_TOLERANCE * (s + 1e-300):
+            break
+    a = 1.0 + q * s * cos_turn
+    c = q * s * sin_turn + g
+    inv = 1.0 / (a * a + c * c)
+    return u_water + (a * rx + c * ry) * inv, v_water + (a * ry - c * rx) * inv, change * change
+
+
+# fast-math without "nnan"/"ninf", so that the finiteness guard in free_drift_velocity stays
+FREE_DRIFT_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, parallel=True, fastmath=FREE_DRIFT_FASTMATH)
 def free_drift_update(u, v, bx, by, u_water, v_water, water_coefficient, floe_thickness, coriolis,
-                      cos_turn, sin_turn, dt, n, picard_passes):
-    """Free drift (no internal stress): V^{n+1} from V^n in place, re-lagging the
-    water-drag speed ``picard_passes`` times. Returns the squared last increment."""
+                      cos_turn, sin_turn, dt, n):
+    """Free drift (no internal stress): V^{n+1} from V^n in place, the drag speed solved
+    with the new velocity (``free_drift_velocity``). Returns the sum over particles of the
+    last squared Newton change of the drag speed, (m/s)^2."""
     residual = 0.0
     for k in prange(n):
-        un = u[k]
-        vn = v[k]
-        up = un
-        vp = vn
-        last = 0.0
-        for _ in range(picard_passes):
-            unew, vnew = semi_implicit_velocity(up, vp, un, vn, un, vn, 0.0, 0.0, bx[k], by[k],
-                                                u_water[k], v_water[k], water_coefficient,
-                                                floe_thickness[k], coriolis[k], cos_turn, sin_turn,
-                                                0.0, 1.0, dt)
-            last = (unew - up) ** 2 + (vnew - vp) ** 2
-            up = unew
-            vp = vnew
-        u[k] = up
-        v[k] = vp
+        unew, vnew, last = free_drift_velocity(u[k], v[k], bx[k], by[k], u_water[k], v_water[k],
+                                               water_coefficient, floe_thickness[k], coriolis[k],
+                                               cos_turn, sin_turn, dt)
+        u[k] = unew
+        v[k] = vnew
         residual += last
     return residual

@@ -95,16 +95,18 @@ def test_free_drift_skip_reaches_steady_free_drift_at_the_default_step():
         result = run_cell(cell)
         assert result.free_drift_steps == result.steps
         assert result.free_drift_speed > 0
-        # 0.2 %: the 2-pass lagged drag at dt 60 s leaves 0.09 % for 1 cm ice (drag number 25)
-        assert abs(result.final_speed / result.free_drift_speed - 1.0) < 2e-3, thickness
+        # 0.1 %: 6 h at dt 60 s is many drag time scales for every thickness here, and the
+        # steady state is a fixed point of the implicit free-drift step
+        assert abs(result.final_speed / result.free_drift_speed - 1.0) < 1e-3, thickness
 
 
-@pytest.mark.xfail(strict=True, reason="free drift's 2-pass lagged water drag (solver/momentum.py "
-                   "free_drift_update, solver/free_drift_fast.py) does not converge when "
-                   "dt c_w |V| / (rho_i h) >> 1: 1 cm ice at dt 3600 s and 40 m/s stays at 0.011 m/s "
-                   "instead of 0.665 (docs/bench/stability.md)")
 def test_free_drift_skip_reaches_steady_free_drift_at_long_steps():
+    """1 cm ice at dt 3600 s in 40 m/s wind (drag number about 1500): the free-drift step
+    solves the drag speed at the new velocity, so it reaches steady free drift (with the
+    drag speed lagged it stayed at 0.011 m/s instead of 0.665)."""
     result = run_cell(Cell(dt=3600.0, wind=40.0, thickness=0.01, concentration=0.01, hours=24.0, side=5))
     assert result.free_drift_steps == result.steps
-    # 2 %: as in the bench's summary (a converged implicit step has the steady state as its fixed point)
-    assert result.final_speed > 0.98 * result.free_drift_speed
+    # 0.1 %: the steady state is a fixed point of the implicit step, and 24 steps of a
+    # tidal-free, uniform forcing leave only the Crank-Nicolson inertial transient, which
+    # the drag (time scale h / (C_w |V|) of seconds here) damps within the first step
+    assert abs(result.final_speed / result.free_drift_speed - 1.0) < 1e-3
