@@ -220,8 +220,8 @@ class DynamicsModel:
             return work
         self._steps_since_refresh = 0
         work.mass[:] = mass
-        density = self._kernels(work.n_real).mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, work.n_real,
-                                         work.offsets, work.neighbours, self.kind)
+        density = self._kernels(work.n_real).mass_density_summation(
+            work.x, work.y, work.mass, work.smoothing_length, work.n_real, work.offsets, work.neighbours, self.kind)
         self._derived(state, idx, work, density)
         c.update(x=x.copy(), y=y.copy(), mass=work.mass.copy(), floe_thickness=work.floe_thickness.copy())
         return work
@@ -265,7 +265,8 @@ class DynamicsModel:
             if not np.isfinite(l_next).all():
                 break
             l_new = l_next
-            again = self._kernels(idx.size).mass_density_summation(x, y, mass, l_new, idx.size, offsets, neighbours, self.kind)
+            again = self._kernels(idx.size).mass_density_summation(x, y, mass, l_new, idx.size, offsets, neighbours,
+                                                                   self.kind)
         return l_new, again, 0.5 * l_min
 
     def _prepare(self, state: ParticleState) -> Workspace:
@@ -488,8 +489,9 @@ class DynamicsModel:
         else:
             tilt_x = np.zeros(idx.size)
             tilt_y = np.zeros(idx.size)
-        bx, by = self._kernels(idx.size).explicit_acceleration(gathered["u_air"], gathered["v_air"], tilt_x, tilt_y, work.floe_thickness,
-                                       p.air_density * p.air_drag / p.ice_density, idx.size)
+        bx, by = self._kernels(idx.size).explicit_acceleration(
+            gathered["u_air"], gathered["v_air"], tilt_x, tilt_y, work.floe_thickness,
+            p.air_density * p.air_drag / p.ice_density, idx.size)
         work.bx[:] = bx
         work.by[:] = by
         # the implicit drag acts on V^{n+1}: pair it with the current at the end of the step

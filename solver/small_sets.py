@@ -10,7 +10,10 @@ runs as range; each particle's arithmetic is the same for these kernels, so resu
 bit-identical, checked by tests/solver/test_small_sets.py).
 
 ``build_neighbours`` is itself serial but calls the parallel count and fill passes;
-its twin here is compiled with those names bound to their serial twins.
+its twin here is compiled with those names bound to their serial twins. The density
+summation is the exception (see ``SERIAL``). Also here: the per-step glue of a step
+as single compiled passes (state checks, the search cell length, the smoothing-length
+update of seed eq. 10), each the same arithmetic as the numpy it replaced.
 """
 from __future__ import annotations
 
