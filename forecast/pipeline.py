@@ -63,18 +63,6 @@ class Inputs:
     provenance: dict[str, str] = field(default_factory=dict)  # the ice; the environment records the forcing
 
 
-def _projected_box(projection, bbox) -> tuple[float, float, float, float]:
-    """The x/y rectangle that holds the lon/lat box (its edges sampled at 50 points each)."""
-    lon_min, lat_min, lon_max, lat_max = bbox
-    t = np.linspace(0.0, 1.0, 50)
-    lon = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(50, lon_max),
-                          lon_max - (lon_max - lon_min) * t, np.full(50, lon_min)])
-    lat = np.concatenate([np.full(50, lat_min), lat_min + (lat_max - lat_min) * t,
-                          np.full(50, lat_max), lat_max - (lat_max - lat_min) * t])
-    x, y = projection.forward(lon, lat)
-    return float(x.min()), float(y.min()), float(x.max()), float(y.max())
-
-
 def ingest(scene: Scene) -> Inputs:
     """Open and check every input of ``scene``."""
     from forecast import coast
@@ -124,7 +112,7 @@ def ingest(scene: Scene) -> Inputs:
     land = coast.land_raster(bbox, projection, scene.domain.land, scene.domain.land_cell_m)
     water = coast.water_geometry(bbox, scene.domain.land)
     provenance = {"sea_ice_area_fraction": grid.source, "sea_ice_thickness": thickness_source}
-    return Inputs(projection, environment, grid, thickness_source, land, water, _projected_box(projection, bbox),
+    return Inputs(projection, environment, grid, thickness_source, land, water, projection.box_extent(bbox, 50),
                   thermo_vars, provenance)
 
 

@@ -42,6 +42,19 @@ class LocalProjection:
         lon, lat = self._inv.transform(np.asarray(x, float), np.asarray(y, float))
         return np.asarray(lon), np.asarray(lat)
 
+    def box_extent(self, bbox, samples: int = 65) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) m of the lon/lat box [lon_min, lat_min, lon_max,
+        lat_max], its four edges sampled at ``samples`` points each (the box's edges are
+        curves in this projection)."""
+        lon_min, lat_min, lon_max, lat_max = bbox
+        t = np.linspace(0.0, 1.0, samples)
+        lon = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(samples, lon_max),
+                              lon_max - (lon_max - lon_min) * t, np.full(samples, lon_min)])
+        lat = np.concatenate([np.full(samples, lat_min), lat_min + (lat_max - lat_min) * t,
+                              np.full(samples, lat_max), lat_max - (lat_max - lat_min) * t])
+        x, y = self.forward(lon, lat)
+        return float(x.min()), float(y.min()), float(x.max()), float(y.max())
+
     def vector_rotation(self, lon, lat):
         """Angle (radians) from geographic east to projected x at each point, so that
         (u_x, v_y) = R(angle) (u_east, v_north). Found by finite differences of the projection."""

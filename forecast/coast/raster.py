@@ -126,17 +126,11 @@ def distance_to_coast(land: np.ndarray, dx: float, dy: float) -> np.ndarray:
 def raster_extent(bbox, projection: LocalProjection, cell_m: float, margin_m: float = RASTER_MARGIN_M):
     """Projected rectangle (x0, y0, nx, ny) that holds the lon/lat box plus ``margin_m``,
     snapped to whole cells."""
-    lon_min, lat_min, lon_max, lat_max = bbox
-    t = np.linspace(0.0, 1.0, 65)
-    lon = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(65, lon_max),
-                          lon_max - (lon_max - lon_min) * t, np.full(65, lon_min)])
-    lat = np.concatenate([np.full(65, lat_min), lat_min + (lat_max - lat_min) * t,
-                          np.full(65, lat_max), lat_max - (lat_max - lat_min) * t])
-    x, y = projection.forward(lon, lat)
-    x0 = np.floor((x.min() - margin_m) / cell_m) * cell_m
-    y0 = np.floor((y.min() - margin_m) / cell_m) * cell_m
-    nx = int(np.ceil((x.max() + margin_m - x0) / cell_m))
-    ny = int(np.ceil((y.max() + margin_m - y0) / cell_m))
+    x_min, y_min, x_max, y_max = projection.box_extent(bbox, 65)
+    x0 = np.floor((x_min - margin_m) / cell_m) * cell_m
+    y0 = np.floor((y_min - margin_m) / cell_m) * cell_m
+    nx = int(np.ceil((x_max + margin_m - x0) / cell_m))
+    ny = int(np.ceil((y_max + margin_m - y0) / cell_m))
     return float(x0), float(y0), nx, ny
 
 
