@@ -68,7 +68,7 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     moved_since_build, moved_this_step, residual, energy2, total_mass, momentum_x,
     momentum_y): counts of particles, the CFL numbers max |V| dt / l with V^n and V^{n+1}
     and the current l (1), displacements (m), the sum of
-    squared last Picard increments (m2/s2), sum m |V^{n+1}|^2 (J, twice the kinetic
+    squared last Newton changes of the drag speed (m2/s2), sum m |V^{n+1}|^2 (J, twice the kinetic
     energy), sum m (kg) and sum m V^{n+1} (kg m/s).
     """
     n = member.shape[0]
