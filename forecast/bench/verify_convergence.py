@@ -30,21 +30,23 @@ def _load() -> float:
 
 
 # ---------------------------------------------------------------- ridging
-RIDGING_SPACINGS = (1400.0, 1000.0, 700.0, 500.0)
-RIDGING_CONVERGED = {"tolerance": 1e-8, "max_iterations": 10000}
+RIDGING_SPACINGS = (2000.0, 1400.0, 1000.0, 700.0, 500.0)
+RIDGING_VARIANTS = (("dt 60 s", {}), ("dt 300 s", {"dt": 300.0}),
+                    ("dt 60 s, no wall reaction", {"wall_reaction": False}))
 
 
 @benchmark("verify-ridging-convergence")
 def ridging_convergence(quick: bool) -> dict:
-    """Slope error against spacing with converged mEVP, and the default numerics beside it."""
+    """Slope error against spacing at dt = 60 s (the verify case), beside dt = 300 s and the
+    plain mirror ghosts (no wall reaction); the order from the coarsest four spacings."""
     from forecast.verify.dynamics_ridging import observed_order, ridge_run
 
     spacings = RIDGING_SPACINGS[:2] if quick else RIDGING_SPACINGS
     out: dict = {"load_start": _load()}
-    for label, options in (("converged", RIDGING_CONVERGED), ("default", {})):
+    for label, options in RIDGING_VARIANTS:
         rows = [ridge_run(s, **options) for s in spacings]
         out[label] = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in r.items()} for r in rows]
-        out[f"{label}_order"] = round(observed_order(spacings, [r["error"] for r in rows]), 2)
+        out[f"{label}: order"] = round(observed_order(spacings[:4], [r["error"] for r in rows[:4]]), 2)
     out["load_end"] = _load()
     return out
 

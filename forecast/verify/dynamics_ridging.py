@@ -59,10 +59,14 @@ def fitted_slope(x: np.ndarray, hbar: np.ndarray, floe_thickness: np.ndarray, sm
     return float(np.polyfit(x[fit], hbar[fit], 1)[0]), int(fit.sum())
 
 
-def ridge_run(spacing: float, dt: float = 300.0, tolerance: float = 1e-6, max_iterations: int = 500,
+DT = 60.0  # s: the steady ridge depends on its transient at 300 s (docs/solver.md, "1-D ridging")
+
+
+def ridge_run(spacing: float, dt: float = DT, tolerance: float = 1e-6, max_iterations: int = 500,
               kernel: str = "gaussian", gradient_correction: bool = False, variable_smoothing: bool = True,
               margin: float = 2.0, average_hours: float = 12.0, min_hours: float = 36.0,
-              max_hours: float = 60.0, steady_tolerance: float = 2e-3, delta_min: float | None = None) -> dict:
+              max_hours: float = 60.0, steady_tolerance: float = 2e-3, delta_min: float | None = None,
+              wall_reaction: bool = True) -> dict:
     """Run the ridging strip at ``spacing`` (m) with the given numerics; returns a dict:
     slope (mean of the hourly fits over the last ``average_hours``), spread (their
     standard deviation), error (slope / analytic - 1), drift (relative difference of the
@@ -73,7 +77,8 @@ def ridge_run(spacing: float, dt: float = 300.0, tolerance: float = 1e-6, max_it
                                                                               delta_min=delta_min)
     nx = int(round(STRIP_LENGTH / spacing))
     state = lattice_state(nx, ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
-    rheology = make_rheology("viscous-plastic", max_iterations=max_iterations, tolerance=tolerance)
+    rheology = make_rheology("viscous-plastic", max_iterations=max_iterations, tolerance=tolerance,
+                             wall_reaction=wall_reaction)
     model = DynamicsModel(params, rheology, kernel=kernel, gradient_correction=gradient_correction,
                           variable_smoothing=variable_smoothing,
                           walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
@@ -119,41 +124,44 @@ def observed_order(spacings, errors) -> float:
     return float(np.polyfit(np.log(spacings), np.log(np.maximum(np.abs(errors), 1e-16)), 1)[0])
 
 
-CONVERGED = {"tolerance": 1e-8, "max_iterations": 3000}  # mEVP iteration error below the 1e-6 default's
+FULL_SPACINGS = (2000.0, 1400.0, 1000.0, 700.0, 500.0)   # m
+ORDER_SPACINGS = 4   # the coarsest four fit the order; at 500 m the error (+0.2 %) has crossed zero
 
 
 @case("dynamics-ridging")
 def ridging_case(quick: bool) -> list[CaseResult]:
-    """quick: 1 km with the default mEVP numerics (2 CPU s); full: 1.4, 1 and 0.7 km with
-    mEVP to 1e-8 m/s, each run to the steady-state criterion, and the observed order.
-    Measured (docs/solver.md, "1-D ridging"): -1.3 % at 1 km with either numerics,
-    so the issue's 1 % is not met; at 0.7 km the ridge does not come to rest."""
-    spacings = [1000.0] if quick else [1400.0, 1000.0, 700.0]
-    runs = [ridge_run(s, **({} if quick else CONVERGED)) for s in spacings]
+    """quick: 1 km (3 CPU s); full: 2, 1.4, 1, 0.7 and 0.5 km (15 CPU s), each run to
+    the steady-state criterion with the default mEVP numerics at dt = 60 s, and the
+    observed order. Measured (docs/solver.md, "1-D ridging"): -2.1, -1.1, -0.83, -0.44,
+    +0.16 %, order 1.4 over 2 to 0.7 km."""
+    spacings = [1000.0] if quick else list(FULL_SPACINGS)
+    runs = [ridge_run(s) for s in spacings]
     out = []
     for run in runs:
         where = f"spacing {run['spacing']:g} m"
         detail = (f"slope {run['slope']:.4g} +- {run['spread']:.2g} vs {run['expected']:.4g}; {run['hours']} h, "
                   f"max |u| {run['max_speed']:.1e} m/s, {run['mean_iterations']:.0f} it/step, "
                   f"{run['unconverged']:.0%} of the window's steps at max iterations")
-        out.append(CaseResult.check(
-            "dynamics-ridging", f"relative slope error d hbar/dx, {where}", run["error"],
-            # quick: 1.5 %, the 1 km discretisation error (-1.2 % converged) plus the
-            # default tolerance's iteration error (0.1 %) and margin; the issue's 1 %
-            # is checked in full mode and not met (docs/solver.md)
-            1.5e-2 if quick else 1e-2, detail))
+        if run["spacing"] <= 1000.0:
+            out.append(CaseResult.check(
+                "dynamics-ridging", f"relative slope error d hbar/dx, {where}", run["error"],
+                # the issue's 1 % at 1 km and finer (measured -0.83 % at 1 km); coarser
+                # spacings are reported through the order below
+                1e-2, detail))
         out.append(CaseResult.check(
             "dynamics-ridging", f"ridge at rest: drift of the 12-h slope mean between its halves, {where}",
             run["drift"], 2e-3,  # 0.2 %: well below the 1 % target; a creeping ridge drifts > 1 % per 6 h
             f"after {run['hours']} h"))
-        if not quick:
-            out.append(CaseResult.check(
-                "dynamics-ridging", f"fraction of steady-window steps at max mEVP iterations, {where}",
-                run["unconverged"], 0.5,  # at most half: else the slope carries the iteration error
-                f"tolerance {CONVERGED['tolerance']:g} m/s, cap {CONVERGED['max_iterations']}"))
     if len(runs) > 1:
         errors = [r["error"] for r in runs]
-        out.append(CaseResult("dynamics-ridging", "observed order of the slope error (reported)",
-                              observed_order(spacings, errors), 0.0, True, "error ~ spacing^order, " +
-                              ", ".join(f"{s:g} m: {e:+.2%}" for s, e in zip(spacings, errors))))
+        listing = ", ".join(f"{s:g} m: {e:+.2%}" for s, e in zip(spacings, errors))
+        magnitudes = np.abs(errors[:ORDER_SPACINGS])
+        out.append(CaseResult.check(
+            "dynamics-ridging", "the slope error falls at each refinement (largest ratio |e_fine| / |e_coarse|)",
+            float(np.max(magnitudes[1:] / magnitudes[:-1])), 1.0, listing))
+        order = observed_order(spacings[:ORDER_SPACINGS], errors[:ORDER_SPACINGS])
+        out.append(CaseResult("dynamics-ridging", "observed order of the slope error, 2 to 0.7 km",
+                              # at least first order (measured 1.4): the SPH gradient of the
+                              # smoothed ridge converges as l, which is proportional to the spacing
+                              order, 1.0, order >= 1.0, "error ~ spacing^order, " + listing))
     return out

@@ -77,12 +77,49 @@ def _relax_stress(k, t11, t22, t12, inv_alpha, inv_density, s11, s22, s12, q):
     q[k, 2] = n12 * inv_sq
 
 
+@njit(cache=True)
+def mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, ghost_offset, bx, by,
+                        mass_density):
+    """Stress of the mirror ghosts from their parents' (in place, entries n_real + g).
+
+    sigma_g = Q sigma_p Q - M_p max(b_p . d, 0) d d^T / |d|^2, with Q the reflection
+    (Q11, Q12, Q22 in ``ghost_reflection``), d = x_g - x_p the offset from the parent to
+    its ghost (m, ``ghost_offset``; zeros give the plain reflection), b_p the explicit
+    acceleration (m/s2: air stress and tilt) and M_p the mass density (kg/m2). The second
+    term continues the equilibrium gradient d sigma_nn / dn = -M b . n linearly across
+    the boundary (|d| = 2 s at distance s from it), the analogue of the wall pressure of
+    Adami, Hu and Adams (2012, J. Comput. Phys. 231, 7057, eq. 27) for a body force;
+    it acts only where the forcing pushes the parent towards the boundary (a coast
+    pushes, it does not pull)."""
+    for g_i in range(ghost_parent.shape[0]):
+        p = ghost_parent[g_i]
+        a = ghost_reflection[g_i, 0]
+        b = ghost_reflection[g_i, 1]
+        c = ghost_reflection[g_i, 2]
+        t11 = s11[p]
+        t22 = s22[p]
+        t12 = s12[p]
+        i = n_real + g_i
+        s11[i] = a * a * t11 + 2.0 * a * b * t12 + b * b * t22
+        s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
+        s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
+        dx = ghost_offset[g_i, 0]
+        dy = ghost_offset[g_i, 1]
+        push = bx[p] * dx + by[p] * dy
+        d2 = dx * dx + dy * dy
+        if push > 0.0 and d2 > 0.0:
+            react = mass_density[p] * push / d2
+            s11[i] -= react * dx * dx
+            s22[i] -= react * dy * dy
+            s12[i] -= react * dx * dy
+
+
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12,
                       offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                       bx, by, u_water, v_water, coriolis, water_coefficient, cos_turn, sin_turn,
-                      ghost_parent, ghost_reflection,
+                      ghost_parent, ghost_reflection, ghost_offset,
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
                       min_iterations, max_iterations, tolerance, history, relaxation, uniform_alpha=False):
@@ -91,6 +128,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
     history[p] receives the rms velocity increment of iteration p; relaxation[k]
     receives the last alpha_k (mEVP/EVP) for diagnostics. ``uniform_alpha`` (mEVP
     only): every particle relaxes with the largest alpha_k of the iteration.
+    ghost_offset (n_ghost, 2), m: x_g - x_parent of each mirror ghost, for the wall
+    reaction of ``mirror_ghost_stress`` (zeros: plain reflection).
 
     Layout: the iterate V^p and q = sigma / M^2 live in kernel-local (n, 2) and (n, 3)
     arrays, so a neighbour's operands share one cache line in the pair sums (the
@@ -151,18 +190,10 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, sm
                 relaxation[k] = largest
                 _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
                               s11, s22, s12, q)
+        mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, ghost_offset, bx, by,
+                            mass_density)
         for g_i in range(n_ghost):
-            p = ghost_parent[g_i]
-            a = ghost_reflection[g_i, 0]
-            b = ghost_reflection[g_i, 1]
-            c = ghost_reflection[g_i, 2]
-            t11 = s11[p]
-            t22 = s22[p]
-            t12 = s12[p]
             i = n_real + g_i
-            s11[i] = a * a * t11 + 2.0 * a * b * t12 + b * b * t22
-            s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
-            s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
             inv_sq = inv_density[i] * inv_density[i]
             q[i, 0] = s11[i] * inv_sq
             q[i, 1] = s22[i] * inv_sq
@@ -258,6 +289,16 @@ class ViscousPlastic:
         differ by up to alpha times the tolerance, strain rates of order Delta_min at
         2 km, and a free patch under uniform forcing spreads by about 1 % a day at
         1e-6 m/s (docs/solver.md, "Free edges"). Costs more iterations where alpha varies.
+    wall_reaction: the mirror ghost of particle k, at offset d = x_g - x_k across a wall
+        or coast, carries Q sigma_k Q - M_k max(b_k . d, 0) d d^T / |d|^2 instead of the
+        plain reflection Q sigma_k Q (True): the stress gradient of equilibrium,
+        d sigma_nn / dn = -M b_n (b the explicit acceleration: air stress and tilt),
+        continued linearly across the boundary, as the wall pressure of Adami et al.
+        (2012, J. Comput. Phys. 231, 7057, eq. 27) continues the hydrostatic gradient.
+        Only compressive (b . n > 0): a coast pushes, never pulls. With the plain
+        reflection the mirrored stress is even about the wall, its SPH gradient vanishes
+        there, and the particles within a smoothing length of it feel less than the
+        reaction that holds them against an onshore wind (docs/solver.md, "1-D ridging").
     """
 
     method: str = "mevp"
@@ -272,6 +313,7 @@ class ViscousPlastic:
     explicit_safety: float = 0.9
     check_stability: bool = True
     uniform_alpha: bool = False
+    wall_reaction: bool = True
 
     name = "viscous-plastic"
     needs_stress = True
@@ -293,6 +335,13 @@ class ViscousPlastic:
         return float(explicit_stable_dt(work.mass_density, work.smoothing_length, work.strength,
                                         work.n_real, params.delta_min, params.ellipse_ratio ** -2,
                                         self.stiffness))
+
+    def _ghost_offset(self, work: Workspace) -> np.ndarray:
+        n = work.n_real
+        parent = work.ghost_parent
+        if not self.wall_reaction:
+            return np.zeros((parent.shape[0], 2))
+        return np.ascontiguousarray(np.column_stack([work.x[n:] - work.x[parent], work.y[n:] - work.y[parent]]))
 
     def solve(self, work: Workspace, dt: float, params, history: np.ndarray | None = None
               ) -> tuple[int, float, list[str]]:
@@ -324,7 +373,7 @@ class ViscousPlastic:
             work.s11, work.s22, work.s12,
             work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
             work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
-            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection,
+            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, self._ghost_offset(work),
             params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
             self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
             int(self.min_iterations), iterations, self.tolerance, history, relaxation, bool(self.uniform_alpha))

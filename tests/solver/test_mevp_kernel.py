@@ -30,7 +30,8 @@ def _workspace(kernel: str, correction: bool):
                           concentration=lambda x, y: np.where(x < 9000.0, 0.97, 0.6), lat=60.0)
     state.x += rng.uniform(-0.1, 0.1, state.n) * SPACING
     state.y += rng.uniform(-0.1, 0.1, state.n) * SPACING
-    rheology = make_rheology("viscous-plastic", tolerance=1e-30, max_iterations=ITERATIONS, min_iterations=1)
+    rheology = make_rheology("viscous-plastic", tolerance=1e-30, max_iterations=ITERATIONS, min_iterations=1,
+                             wall_reaction=False)  # the reaction: tests/solver/test_walls.py
     model = DynamicsModel(IceParams(), rheology, kernel=kernel, gradient_correction=correction,
                           walls=(0.0, 0.0, 9 * SPACING, 9 * SPACING))
     model.initialise(state)
