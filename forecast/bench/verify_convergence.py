@@ -56,7 +56,8 @@ ANCHOR = 16000.0  # m, a point inside the compact ridge at every spacing, for th
 
 def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGURES / "ridging_profiles.png") -> dict:
     """Final hbar profiles and the hourly slope error of the ridging strip (default mEVP
-    numerics, dt 300 s) at ``spacings``; writes ``path``. Returns the final errors."""
+    numerics, dt 300 s, plain mirror ghosts: the state before the wall reaction, docs/solver.md
+    "1-D ridging") at ``spacings``; writes ``path``. Returns the final errors."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -75,7 +76,7 @@ def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGUR
     out = {}
     for spacing, colour in zip(spacings, ("C0", "C3", "C2")):
         state = lattice_state(int(round(STRIP_LENGTH / spacing)), ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
-        model = DynamicsModel(params, make_rheology("viscous-plastic"),
+        model = DynamicsModel(params, make_rheology("viscous-plastic", wall_reaction=False),
                               walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
         model.initialise(state)
         forcing = uniform_forcing(state.n, u_air=WIND)
