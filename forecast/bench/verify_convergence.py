@@ -30,21 +30,23 @@ def _load() -> float:
 
 
 # ---------------------------------------------------------------- ridging
-RIDGING_SPACINGS = (1400.0, 1000.0, 700.0, 500.0)
-RIDGING_CONVERGED = {"tolerance": 1e-8, "max_iterations": 10000}
+RIDGING_SPACINGS = (2000.0, 1400.0, 1000.0, 700.0, 500.0)
+RIDGING_VARIANTS = (("dt 60 s", {}), ("dt 300 s", {"dt": 300.0}),
+                    ("dt 60 s, no wall reaction", {"wall_reaction": False}))
 
 
 @benchmark("verify-ridging-convergence")
 def ridging_convergence(quick: bool) -> dict:
-    """Slope error against spacing with converged mEVP, and the default numerics beside it."""
+    """Slope error against spacing at dt = 60 s (the verify case), beside dt = 300 s and the
+    plain mirror ghosts (no wall reaction); the order from the coarsest four spacings."""
     from forecast.verify.dynamics_ridging import observed_order, ridge_run
 
     spacings = RIDGING_SPACINGS[:2] if quick else RIDGING_SPACINGS
     out: dict = {"load_start": _load()}
-    for label, options in (("converged", RIDGING_CONVERGED), ("default", {})):
+    for label, options in RIDGING_VARIANTS:
         rows = [ridge_run(s, **options) for s in spacings]
         out[label] = [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in r.items()} for r in rows]
-        out[f"{label}_order"] = round(observed_order(spacings, [r["error"] for r in rows]), 2)
+        out[f"{label}: order"] = round(observed_order(spacings[:4], [r["error"] for r in rows[:4]]), 2)
     out["load_end"] = _load()
     return out
 
@@ -54,7 +56,8 @@ ANCHOR = 16000.0  # m, a point inside the compact ridge at every spacing, for th
 
 def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGURES / "ridging_profiles.png") -> dict:
     """Final hbar profiles and the hourly slope error of the ridging strip (default mEVP
-    numerics, dt 300 s) at ``spacings``; writes ``path``. Returns the final errors."""
+    numerics, dt 300 s, plain mirror ghosts: the state before the wall reaction, docs/solver.md
+    "1-D ridging") at ``spacings``; writes ``path``. Returns the final errors."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,7 +76,7 @@ def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGUR
     out = {}
     for spacing, colour in zip(spacings, ("C0", "C3", "C2")):
         state = lattice_state(int(round(STRIP_LENGTH / spacing)), ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
-        model = DynamicsModel(params, make_rheology("viscous-plastic"),
+        model = DynamicsModel(params, make_rheology("viscous-plastic", wall_reaction=False),
                               walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
         model.initialise(state)
         forcing = uniform_forcing(state.n, u_air=WIND)
