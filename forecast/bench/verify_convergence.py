@@ -54,10 +54,12 @@ def ridging_convergence(quick: bool) -> dict:
 ANCHOR = 16000.0  # m, a point inside the compact ridge at every spacing, for the reference lines
 
 
-def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGURES / "ridging_profiles.png") -> dict:
+def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGURES / "ridging_profiles.png",
+                   wall_reaction: bool = False, dt: float = 300.0) -> dict:
     """Final hbar profiles and the hourly slope error of the ridging strip (default mEVP
-    numerics, dt 300 s, plain mirror ghosts: the state before the wall reaction, docs/solver.md
-    "1-D ridging") at ``spacings``; writes ``path``. Returns the final errors."""
+    numerics) at ``spacings``; writes ``path``. Returns the final errors. The defaults draw
+    the state before the wall reaction (plain mirror ghosts, dt 300 s; docs/solver.md
+    "1-D ridging"); ``wall_reaction=True, dt=60`` draws the verify case as it runs now."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -76,14 +78,14 @@ def ridging_figure(spacings=(1000.0, 700.0), hours: int = 48, path: Path = FIGUR
     out = {}
     for spacing, colour in zip(spacings, ("C0", "C3", "C2")):
         state = lattice_state(int(round(STRIP_LENGTH / spacing)), ROWS, spacing, INITIAL_THICKNESS, lat=0.0)
-        model = DynamicsModel(params, make_rheology("viscous-plastic", wall_reaction=False),
+        model = DynamicsModel(params, make_rheology("viscous-plastic", wall_reaction=wall_reaction),
                               walls=(-1.0e7, 0.0, STRIP_LENGTH, ROWS * spacing))
         model.initialise(state)
         forcing = uniform_forcing(state.n, u_air=WIND)
         errors = []
         for _ in range(hours):
-            for _ in range(12):
-                model.step(state, forcing, 300.0)
+            for _ in range(int(round(3600.0 / dt))):
+                model.step(state, forcing, dt)
             slope, _ = fitted_slope(state.x, state.mean_thickness, state.floe_thickness, state.smoothing_length,
                                     2.0)
             errors.append(slope / expected - 1.0)
@@ -207,6 +209,10 @@ def _main() -> None:
     quick = "--quick" in sys.argv
     if name == "ridging-figure":
         print(json.dumps(ridging_figure(), indent=1))
+        return
+    if name == "ridging-figure-wall-reaction":
+        print(json.dumps(ridging_figure(spacings=(1000.0, 700.0, 500.0), wall_reaction=True, dt=60.0,
+                                        path=FIGURES / "ridging_profiles_wall_reaction.png"), indent=1))
         return
     fn = mehlmann_lattices if name == "mehlmann" else ridging_convergence
     print(json.dumps(fn(quick), indent=1))
