@@ -2,8 +2,16 @@
 the scene box and time window before any data is read, sampled bilinearly in space
 and linearly in time.
 
-Only the two time slices that bracket the requested time are held, per variable; a run
-that steps forward reads each slice of each variable once.
+When the run's time window of a variable (cropped to the box, in the float64 it is
+decoded to) fits ``WINDOW_BUDGET_BYTES`` together with the variables already held, the
+whole window is read in one call the first time the variable is needed and each slice is
+then taken from memory: one netCDF/HDF5 read per variable instead of one per hourly
+slice (each costs about 1.2 ms through xarray). Otherwise (a big scene) slices are read
+one at a time as before. Either way the values are the same, element for element: the
+decoding (mask, scale, offset) is elementwise.
+
+Only the two processed time slices that bracket the requested time are held, per
+variable; a run that steps forward processes each slice of each variable once.
 """
 from __future__ import annotations
 
@@ -18,6 +26,12 @@ from forecast.readers.names import VARIABLES
 from forecast.readers.timeaxis import TimeAxis, format_time
 from forecast.readers.variables import VariableSource
 
+#: bytes of decoded (float64) data a reader may hold as whole time windows; the seed
+#: case's atmosphere file holds 97 slices of 3 variables on a 17 x 21 box, 0.8 MB;
+#: a 256 MiB budget keeps a four-day hourly window of a few variables on a ~250 x 250
+#: box in memory and leaves bigger scenes on the per-slice path
+WINDOW_BUDGET_BYTES = 256 * 2 ** 20
+
 #: fractions (canonical unit 1) may exceed [0, 1] by this much from packing round-off
 _FRACTION_SLACK = 1e-3
 
@@ -27,11 +41,14 @@ class GriddedReader(Reader):
 
     Parameters: path, the open (lazy) dataset, role, layout label, the cropped grid, the
     cropped time axis (None for time-independent files), the variable sources by
-    standard name, and the status-flag variable name (OSI SAF) or None.
+    standard name, the status-flag variable name (OSI SAF) or None, and the byte budget
+    for whole time windows held in memory (default ``WINDOW_BUDGET_BYTES``; 0 reads
+    every slice on its own).
     """
 
     def __init__(self, path: str, ds: xr.Dataset, role: str, layout: str, geometry: GridGeometry,
-                 time_axis: TimeAxis | None, sources: dict[str, VariableSource], flag_name: str | None = None):
+                 time_axis: TimeAxis | None, sources: dict[str, VariableSource], flag_name: str | None = None,
+                 window_budget: int = WINDOW_BUDGET_BYTES):
         super().__init__()
         self.path = str(path)
         self.name = f"{layout}:{self.path}"
@@ -45,6 +62,9 @@ class GriddedReader(Reader):
         self._slices: dict[tuple[str, int], np.ndarray] = {}
         self._stacks: dict[tuple[tuple[str, ...], int], np.ndarray] = {}
         self._flag_masks: dict[int, np.ndarray] = {}
+        self._windows: dict[tuple, np.ndarray | None] = {}
+        self.window_budget = int(window_budget)
+        self.window_bytes = 0
         self.bytes_read = 0
         self._coverage = None
         self.provenance = {name: src.describe(self.path) for name, src in sources.items()}
@@ -89,6 +109,7 @@ class GriddedReader(Reader):
         self._ds.close()
         self._slices.clear()
         self._stacks.clear()
+        self._windows.clear()
 
     # -- slices -----------------------------------------------------------------------
     def _check_names(self, names):
@@ -178,23 +199,71 @@ class GriddedReader(Reader):
         return self.time_axis.step_seconds()
 
     def _read(self, var_name, position, extra_select, combine_dim) -> np.ndarray:
-        """Read one cropped time slice of a variable (the only place data is read)."""
+        """One cropped time slice of a variable: from the variable's window in memory
+        when it fits the budget, else read on its own."""
+        window = self._window(var_name, extra_select, combine_dim)
+        if window is not None:
+            array = window[position]
+        else:
+            select = {}
+            if self.time_axis is not None and self.time_axis.name in self._ds[var_name].dims:
+                select[self.time_axis.name] = int(self.time_axis.indices[position])
+            array = self._read_select(var_name, select, extra_select, combine_dim)
+        if combine_dim:
+            finite = np.isfinite(array)
+            first = np.argmax(finite, axis=0)
+            array = np.take_along_axis(array, first[None], axis=0)[0]
+        return self.geometry.orient(array, self.geometry.dims)
+
+    def _window(self, var_name, extra_select, combine_dim) -> np.ndarray | None:
+        """The variable's whole time window, (time, [combine], y, x) float64, read once;
+        None for a variable without time, or one that does not fit the budget."""
+        key = (var_name, tuple(sorted(extra_select.items())), combine_dim)
+        if key in self._windows:
+            return self._windows[key]
+        var = self._ds[var_name]
+        window = None
+        axis = self.time_axis
+        if axis is not None and axis.name in var.dims and axis.indices.size > 1:
+            indices = axis.indices
+            contiguous = bool(np.all(np.diff(indices) == 1))
+            size = 8 * indices.size * self._slice_elements(var, extra_select)
+            if contiguous and self.window_bytes + size <= self.window_budget:
+                time_select = {axis.name: slice(int(indices[0]), int(indices[-1]) + 1)}
+                window = self._read_select(var_name, time_select, extra_select, combine_dim, leading=axis.name)
+                self.window_bytes += window.nbytes
+        self._windows[key] = window
+        return window
+
+    def _slice_elements(self, var, extra_select) -> int:
+        """Elements of one cropped time slice of ``var``."""
+        count = 1
+        for dim in var.dims:
+            if dim == self.time_axis.name or dim in extra_select:
+                continue
+            indexer = self.geometry.select.get(dim)
+            if isinstance(indexer, slice):
+                count *= len(range(*indexer.indices(var.sizes[dim])))
+            elif indexer is not None:
+                count *= len(indexer)
+            else:
+                count *= var.sizes[dim]
+        return count
+
+    def _read_select(self, var_name, time_select, extra_select, combine_dim, leading=None) -> np.ndarray:
+        """Read the cropped variable at ``time_select`` as float64, dimensions ordered
+        ([leading], [combine_dim], y, x) (the only place data is read)."""
         var = self._ds[var_name]
         select = {d: s for d, s in self.geometry.select.items() if d in var.dims}
-        if self.time_axis is not None and self.time_axis.name in var.dims:
-            select[self.time_axis.name] = int(self.time_axis.indices[position])
+        select.update(time_select)
         select.update(extra_select)
         try:
             part = var.isel(select)
-            order = ((combine_dim,) if combine_dim else ()) + self.geometry.dims
+            order = ((leading,) if leading else ()) + ((combine_dim,) if combine_dim else ()) + self.geometry.dims
             part = part.transpose(*order)
             array = np.asarray(part.values, dtype=np.float64)
         except (OSError, RuntimeError, ValueError, IndexError) as exc:
             raise InputError(self.path, f"cannot read the data (truncated or corrupt file?): {exc}",
                              variable=var_name) from None
         self.bytes_read += array.size * var.dtype.itemsize
-        if combine_dim:
-            finite = np.isfinite(array)
-            first = np.argmax(finite, axis=0)
-            array = np.take_along_axis(array, first[None], axis=0)[0]
-        return self.geometry.orient(array, self.geometry.dims)
+        return array
