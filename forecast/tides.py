@@ -45,6 +45,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 #: Modified Julian Day of the Unix epoch 1970-01-01T00:00:00
 _MJD_UNIX = 40587.0
@@ -107,9 +108,11 @@ class HarmonicCurrents:
     _references: dict = field(init=False, default_factory=dict, repr=False)
     _stack: np.ndarray | None = field(init=False, default=None, repr=False)
     _grid_cache: tuple = field(init=False, default=(None, None), repr=False)
+    _hour_turn: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         self.omega = angular_speeds(self.constituents)
+        self._hour_turn = np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
 
     def _reference(self, slot: int) -> np.ndarray:
         """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S)."""
@@ -129,7 +132,7 @@ class HarmonicCurrents:
         start = self._reference(slot)
         if offset == 0.0:
             return start
-        end = self._reference(slot + 1) * np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
+        end = self._reference(slot + 1) * self._hour_turn
         weight = offset / REFERENCE_INTERVAL_S
         return (start + weight * (end - start)) * np.exp(1j * self.omega * offset)
 
@@ -170,17 +173,16 @@ class HarmonicCurrents:
         shape = np.shape(lon)
         stack = self.real_stack()
         sampled, _ = geometry.sample(stack, stack, 0.0, 0.0, lon, lat, False)
-        nc = len(self.constituents)
         rotor = self._rotor(time)
-        cos_part, sin_part = rotor.real[:, None], rotor.imag[:, None]
-        rate_cos, rate_sin = (self.omega * rotor.imag)[:, None], (self.omega * rotor.real)[:, None]
-        out = []
-        for offset in (0, 2 * nc):
-            real, imag = sampled[offset:offset + nc], sampled[offset + nc:offset + 2 * nc]
-            out.append((cos_part * real - sin_part * imag).sum(axis=0).reshape(shape))
-            out.append((-rate_cos * real - rate_sin * imag).sum(axis=0).reshape(shape))
-        u_east, dudt, v_north, dvdt = out
-        return u_east, v_north, dudt, dvdt
+        cos_part, sin_part = rotor.real.copy(), rotor.imag.copy()
+        rate_cos, rate_sin = self.omega * rotor.imag, self.omega * rotor.real
+        if sampled.shape[1] == 1:
+            # numpy sums a single column pairwise (8 or more constituents); keep its order
+            out = _numpy_sums(sampled, cos_part, sin_part, rate_cos, rate_sin)
+        else:
+            out = np.empty((4, sampled.shape[1]))
+            _harmonic_sums(sampled, cos_part, sin_part, rate_cos, rate_sin, out)
+        return tuple(out[k].reshape(shape) for k in range(4))
 
     def on_grid_at_points(self, time, geometry, lon, lat):
         """As :meth:`at_points`, by summing (1) and (2) on the whole grid (cached for the
@@ -209,3 +211,44 @@ class HarmonicCurrents:
     def keep(self, names) -> "HarmonicCurrents":
         index = [self.constituents.index(n) for n in names]
         return HarmonicCurrents(tuple(names), self.eastward[index], self.northward[index])
+
+
+def _numpy_sums(sampled, cos_part, sin_part, rate_cos, rate_sin) -> np.ndarray:
+    """:func:`_harmonic_sums` in numpy array operations, (4, n)."""
+    nc = cos_part.size
+    cos_part, sin_part, rate_cos, rate_sin = (a[:, None] for a in (cos_part, sin_part, rate_cos, rate_sin))
+    out = []
+    for offset in (0, 2 * nc):
+        real, imag = sampled[offset:offset + nc], sampled[offset + nc:offset + 2 * nc]
+        out.append((cos_part * real - sin_part * imag).sum(axis=0))
+        out.append((-rate_cos * real - rate_sin * imag).sum(axis=0))
+    u_east, dudt, v_north, dvdt = out
+    return np.stack([u_east, v_north, dudt, dvdt])
+
+
+@njit(cache=True)
+def _harmonic_sums(sampled, cos_part, sin_part, rate_cos, rate_sin, out):
+    """Sums (1) and (2) of the module docstring at each point, from the sampled constants
+    ``sampled`` (4 nc, n: eastward real, imaginary, northward real, imaginary) and the
+    rotor's parts (nc each). ``out`` (4, n) receives u_east, v_north, du/dt, dv/dt:
+
+        u = sum_c (cos_c Re_c - sin_c Im_c),   du/dt = sum_c (-rate_cos_c Re_c - rate_sin_c Im_c)
+
+    Each term is rounded as two products and a difference, and the constituents are
+    summed in order, as numpy's ``(cos * re - sin * im).sum(axis=0)`` does, so the result
+    is the same to the last bit for two or more points (tests/forecast/test_environment.py;
+    numpy sums a single point's column pairwise, so that case takes :func:`_numpy_sums`)."""
+    nc = cos_part.size
+    n = sampled.shape[1]
+    for component in range(2):
+        base = 2 * nc * component
+        for p in range(n):
+            value = cos_part[0] * sampled[base, p] - sin_part[0] * sampled[base + nc, p]
+            rate = -rate_cos[0] * sampled[base, p] - rate_sin[0] * sampled[base + nc, p]
+            for c in range(1, nc):
+                re = sampled[base + c, p]
+                im = sampled[base + nc + c, p]
+                value = value + (cos_part[c] * re - sin_part[c] * im)
+                rate = rate + (-rate_cos[c] * re - rate_sin[c] * im)
+            out[component, p] = value
+            out[2 + component, p] = rate

@@ -110,3 +110,23 @@ def test_ocean_readers_take_turns_in_time_and_tides_add(tmp_path):
     np.testing.assert_allclose(u, expected, atol=1e-15)
     with pytest.raises(InputError, match=r"first.nc, .*second.nc.*the files cover .* \.\. 1999-02-09T06:00:00Z"):
         env.require([EAST], START, START + 40 * HOUR)
+
+
+def test_tidal_sum_kernel_matches_the_array_formula_bit_for_bit():
+    """The compiled sums (1) and (2) of forecast.tides must give numpy's results to the
+    last bit (the forecast's products are compared exactly before and after): random
+    constants and rotors, 1-12 constituents, 2-100 points; a single point takes the
+    numpy path, whose pairwise column sum the loop does not reproduce."""
+    from forecast.tides import _harmonic_sums, _numpy_sums
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        nc, n = int(rng.integers(1, 13)), int(rng.integers(2, 101))
+        sampled = rng.normal(size=(4 * nc, n)) * 10.0 ** rng.uniform(-3, 1)
+        rotor = rng.normal(size=nc) + 1j * rng.normal(size=nc)
+        omega = rng.uniform(1e-5, 2e-4, nc)
+        args = (rotor.real.copy(), rotor.imag.copy(), omega * rotor.imag, omega * rotor.real)
+        out = np.empty((4, n))
+        _harmonic_sums(sampled, *args, out)
+        expected = _numpy_sums(sampled, *args)
+        assert np.array_equal(out.view(np.int64), expected.view(np.int64)), (nc, n)

@@ -395,3 +395,23 @@ def test_transposed_dimensions_and_decreasing_longitude(tmp_path):
     got = reader.get(["eastward_wind"], START + np.timedelta64(5400, "s"), lon_p, lat_p)["eastward_wind"]
     # linear field in float32
     np.testing.assert_allclose(got, linear_field(lon_p, lat_p, 1.5), atol=1e-5)
+
+
+def test_window_in_memory_gives_the_per_slice_values(tmp_path):
+    """A variable's time window read at once (within the budget) serves exactly the
+    values of the slice-by-slice reads, and counts the same bytes; a zero budget keeps
+    every read per slice."""
+    path = write_era5_cds(tmp_path / "era5.nc", times=START + np.arange(30) * HOUR)
+    names = ["eastward_wind", "northward_wind"]
+    window = open_reader(path, "atmosphere", bbox=BOX, time_window=(START, START + 24 * HOUR), variables=names)
+    sliced = open_reader(path, "atmosphere", bbox=BOX, time_window=(START, START + 24 * HOUR), variables=names)
+    sliced.window_budget = 0
+    lon, lat = _points(10)
+    for minutes in range(0, 24 * 60 + 1, 50):
+        when = START + np.timedelta64(minutes * 60, "s")
+        a, b = window.get(names, when, lon, lat), sliced.get(names, when, lon, lat)
+        for name in names:
+            assert np.array_equal(a[name], b[name])
+    ny, nx = window.geometry.shape
+    assert window.window_bytes == 2 * 25 * ny * nx * 8 and sliced.window_bytes == 0
+    assert window.bytes_read == sliced.bytes_read == 2 * 25 * ny * nx * 4
