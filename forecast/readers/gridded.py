@@ -63,6 +63,8 @@ class GriddedReader(Reader):
         self._stacks: dict[tuple[tuple[str, ...], int], np.ndarray] = {}
         self._flag_masks: dict[int, np.ndarray] = {}
         self._windows: dict[tuple, np.ndarray | None] = {}
+        self._labels: dict[tuple[str, ...], str] = {}
+        self._kept: set | None = None
         self.window_budget = int(window_budget)
         self.window_bytes = 0
         self.bytes_read = 0
@@ -120,7 +122,10 @@ class GriddedReader(Reader):
     def _bracket(self, time, names):
         if self.time_axis is None:
             return 0, 0, 0.0, 0.0
-        return self.time_axis.bracket(time, variable=", ".join(self.sources[n].var_name for n in names))
+        label = self._labels.get(names)
+        if label is None:
+            label = self._labels[names] = ", ".join(self.sources[n].var_name for n in names)
+        return self.time_axis.bracket(time, variable=label)
 
     def _stack(self, names, position):
         key = (names, position)
@@ -131,7 +136,10 @@ class GriddedReader(Reader):
         return stack
 
     def _retain(self, keep):
-        """Drop cached slices other than the bracketing ones."""
+        """Drop cached slices other than the bracketing ones (once per new bracket)."""
+        if keep == self._kept:
+            return
+        self._kept = keep
         self._stacks = {k: v for k, v in self._stacks.items() if k[1] in keep}
         self._slices = {k: v for k, v in self._slices.items() if k[1] in keep}
 

@@ -2,7 +2,8 @@
 window and find the two slices that bracket a time."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from bisect import bisect_right
+from dataclasses import dataclass, field
 
 import cftime
 import numpy as np
@@ -87,6 +88,7 @@ class TimeAxis:
     indices: np.ndarray
     file_start: np.datetime64
     file_end: np.datetime64
+    _seconds: list = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_dataset(cls, path, ds, name, window=None) -> "TimeAxis":
@@ -122,16 +124,24 @@ class TimeAxis:
         return float(steps[0])
 
     def bracket(self, time, variable: str | None = None):
-        """(position of t0, position of t1, weight of t1, 1/(t1 - t0) in 1/s) for ``time``."""
-        t = np.datetime64(time, "s")
-        if t < self.times[0] or t > self.times[-1]:
-            raise InputError(self.path, f"time {format_time(t)} is outside the forcing, which covers "
-                             f"{format_time(self.times[0])} .. {format_time(self.times[-1])}", variable=variable)
-        n = self.times.size
+        """(position of t0, position of t1, weight of t1, 1/(t1 - t0) in 1/s) for ``time``.
+
+        The search runs on the axis as integer seconds (a Python list, bisected): the same
+        integers as the datetime64[s] arithmetic, so the same weights to the last bit,
+        at a fraction of the per-call cost of numpy scalars."""
+        if self._seconds is None:
+            self._seconds = self.times.astype("int64").tolist()
+        seconds = self._seconds
+        t = int(np.datetime64(time, "s").astype("int64"))
+        if t < seconds[0] or t > seconds[-1]:
+            raise InputError(self.path, f"time {format_time(np.datetime64(t, 's'))} is outside the forcing, "
+                             f"which covers {format_time(self.times[0])} .. {format_time(self.times[-1])}",
+                             variable=variable)
+        n = len(seconds)
         if n == 1:
             return 0, 0, 0.0, 0.0
-        upper = min(max(int(np.searchsorted(self.times, t, side="right")), 1), n - 1)
+        upper = min(max(bisect_right(seconds, t), 1), n - 1)
         lower = upper - 1
-        span = float((self.times[upper] - self.times[lower]).astype("int64"))
-        weight = float((t - self.times[lower]).astype("int64")) / span
+        span = float(seconds[upper] - seconds[lower])
+        weight = float(t - seconds[lower]) / span
         return lower, upper, weight, 1.0 / span
