@@ -40,6 +40,7 @@ class Environment:
                 continue
             self.readers[role] = list(value) if isinstance(value, (list, tuple)) else [value]
         self.provenance: dict[str, str] = {}
+        self._candidate_cache: dict[str, list] = {}
 
     def close(self) -> None:
         """Close every reader's files."""
@@ -53,7 +54,12 @@ class Environment:
                 yield role, reader
 
     def _candidates(self, name):
-        return [(role, r) for role, r in self._all() if name in r.variables]
+        """(role, reader) pairs holding ``name``, in priority order (kept per name: the
+        readers and what they serve are fixed once the environment is built)."""
+        found = self._candidate_cache.get(name)
+        if found is None:
+            found = self._candidate_cache[name] = [(role, r) for role, r in self._all() if name in r.variables]
+        return found
 
     def _ocean_and_tides(self, name):
         ocean = [r for r in self.readers.get("ocean", []) if name in r.variables]
