@@ -7,7 +7,8 @@ with ``--quick``) with ``time.process_time`` (CPU of every thread) and the wall 
 The split below it times each solver part on the workspace of the last step, 2,000
 calls each: the parallel density summation (one thread-pool launch), the serial
 neighbour search and kernel gradients that replaced parallel launches for small sets
-(solver/small_sets.py), and a full workspace rebuild. Results in
+(solver/small_sets.py), a full workspace rebuild, and the forcing sampled at the particles (dynamics forcing
+per step, thermodynamic forcing per thermodynamic step). Results in
 docs/bench/pipeline.md, "Seed case per-step overhead".
 """
 from __future__ import annotations
@@ -28,6 +29,27 @@ def _per_call_us(fn, calls: int = 2000) -> float:
     for _ in range(calls):
         fn()
     return (time.process_time() - start) / calls * 1e6
+
+
+def _forcing_parts(model, iteration: int, dt: float) -> dict:
+    """Per-call cost of the forcing sampled at the particles: the dynamics forcing
+    (wind, ocean + tides, rotation) at successive step middles from ``iteration`` on
+    (2,000 calls, 33 h of forcing, so the hourly brackets and tidal references change
+    as in a run), and the thermodynamic forcing at successive thermodynamic steps
+    (300 calls of ``model.thermo_dt``)."""
+    lon, lat = model.positions()
+    angle = model.rotation(lon, lat)
+    counter = {"dyn": iteration, "thermo": 0}
+
+    def dynamics():
+        counter["dyn"] += 1
+        model.dynamics_forcing(model.time_at((counter["dyn"] + 0.5) * dt), lon, lat, angle)
+
+    def thermo():
+        counter["thermo"] += 1
+        model.thermo_forcing(model.time_at(iteration * dt + counter["thermo"] * model.thermo_dt), lon, lat)
+
+    return {"dynamics_forcing_us": _per_call_us(dynamics, 2000), "thermo_forcing_us": _per_call_us(thermo, 300)}
 
 
 @benchmark("seed-step")
@@ -75,6 +97,7 @@ def seed_step_benchmark(quick: bool) -> dict:
             dynamics._prepare(state)
 
         parts["workspace_rebuild_us"] = _per_call_us(rebuild, 500)
+        parts.update(_forcing_parts(model, WARM_UP_STEPS + steps, dt))
     finally:
         numba.set_num_threads(threads)
     return {"particles": int(state.n_alive), "steps": steps, "per_step_cpu_ms": cpu / steps * 1e3,
