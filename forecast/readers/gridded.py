@@ -27,7 +27,7 @@ from forecast.readers.timeaxis import TimeAxis, format_time
 from forecast.readers.variables import VariableSource
 
 #: bytes of decoded (float64) data a reader may hold as whole time windows; the seed
-#: case's atmosphere file holds 97 slices of 3 variables on a 17 x 21 box, 0.8 MB;
+#: case's atmosphere file holds 97 slices of 7 variables on a 9 x 11 box, 0.54 MB;
 #: a 256 MiB budget keeps a four-day hourly window of a few variables on a ~250 x 250
 #: box in memory and leaves bigger scenes on the per-slice path
 WINDOW_BUDGET_BYTES = 256 * 2 ** 20
