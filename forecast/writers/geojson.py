@@ -28,9 +28,18 @@ ICE_EDGE_CONCENTRATION = 0.15  # the conventional ice-edge threshold (shared PHY
 
 
 def iso_time(nc_time, index: int) -> str:
+    """ISO 8601 UTC text of one record of a CF time variable."""
     value = netCDF4.num2date(nc_time[index], nc_time.units, nc_time.calendar,
                              only_use_cftime_datetimes=False, only_use_python_datetimes=True)
     return value.strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def iso_times(nc_time) -> list[str]:
+    """:func:`iso_time` of every record, from one read and one decoding of the variable
+    (the per-record form costs a netCDF read and a decoding each)."""
+    values = netCDF4.num2date(nc_time[:], nc_time.units, nc_time.calendar,
+                              only_use_cftime_datetimes=False, only_use_python_datetimes=True)
+    return [value.strftime("%Y-%m-%dT%H:%M:%SZ") for value in np.atleast_1d(values)]
 
 
 def _write_json(data: dict, path: Path) -> None:
@@ -48,7 +57,7 @@ def export_particles(particles_nc: Path, path: Path) -> int:
         final = {name: np.ma.filled(nc[name][:].astype(float), np.nan)
                  for name in ("u", "v", "mass", "thickness", "concentration")}
         active_at_end = np.ma.filled(nc["alive"][:, -1], 0) == 1
-        times = [iso_time(nc["time"], k) for k in range(nc["time"].shape[0])]
+        times = iso_times(nc["time"])
     valid = np.isfinite(lon) & np.isfinite(lat)
     for k in range(ids.size):
         index = np.flatnonzero(valid[k])
@@ -130,13 +139,14 @@ def export_ice_edge(fields_nc: Path, path: Path, water_geometry, bbox) -> list[f
     with netCDF4.Dataset(fields_nc) as nc:
         lon = np.asarray(nc["lon"][:], float)
         lat = np.asarray(nc["lat"][:], float)
-        for k in range(nc["time"].shape[0]):
+        times = iso_times(nc["time"])
+        for k in range(len(times)):
             geom = ice_edge_geometry(lon, lat, nc["siconc"][k], clip)
             extent_km2 = polygon_area_km2(geom, bbox)
             areas.append(extent_km2)
             features.append({"type": "Feature", "geometry": mapping(geom) if not geom.is_empty
                              else {"type": "MultiPolygon", "coordinates": []},
-                             "properties": {"time": iso_time(nc["time"], k), "concentration_threshold":
+                             "properties": {"time": times[k], "concentration_threshold":
                                             ICE_EDGE_CONCENTRATION, "ice_extent_km2": round(extent_km2, 6)}})
     _write_json({"type": "FeatureCollection", "bbox": [float(b) for b in bbox], "features": features}, path)
     return areas

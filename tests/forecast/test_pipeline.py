@@ -477,3 +477,20 @@ def test_icedrift_run_command_exit_codes(scene_dir, tmp_path):
     assert ok.returncode == 0, ok.stderr
     assert "forecast written to" in ok.stdout and "platform JZ20-2" in ok.stdout
     assert sorted(p.name for p in (tmp_path / "ok").iterdir()) == ["report.json", "run.json"]
+
+
+def test_iso_times_matches_the_per_record_text(tmp_path):
+    """The products decode a file's times at once; the text must be the per-record one
+    (whole hours, a half hour and a proleptic-Gregorian axis)."""
+    import netCDF4
+
+    from forecast.writers.geojson import iso_time, iso_times
+
+    with netCDF4.Dataset(tmp_path / "t.nc", "w") as nc:
+        nc.createDimension("time", None)
+        var = nc.createVariable("time", "f8", ("time",))
+        var.units, var.calendar = "hours since 1999-02-08 06:00:00", "proleptic_gregorian"
+        var[:] = [0.0, 0.5, 1.0, 25.0, 96.0]
+        got = iso_times(var)
+        assert got == [iso_time(var, k) for k in range(5)]
+        assert got[1] == "1999-02-08T06:30:00Z" and got[-1] == "1999-02-12T06:00:00Z"
