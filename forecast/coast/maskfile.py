@@ -7,6 +7,7 @@ import numpy as np
 import shapely
 
 from forecast.errors import InputError
+from forecast.readers.geometry import wrap_longitude
 
 from .gshhs import GEOMETRY_MARGIN_DEG, _polygons
 
@@ -56,7 +57,7 @@ def _read_mask_file(path: Path, box):
             lon2d, lat2d = np.meshgrid(lon, lat)
         else:
             lon2d, lat2d = np.broadcast_to(lon, values.shape), np.broadcast_to(lat, values.shape)
-        lon2d = _lon_near(lon2d, 0.5 * (box[0] + box[2]))
+        lon2d = wrap_longitude(lon2d, 0.5 * (box[0] + box[2]))
         _check_mask_covers(path, var.name, lon2d, lat2d, box)
         return lon2d, lat2d, (values >= 0.5).astype(np.uint8)
 
@@ -69,10 +70,6 @@ def _coordinate(ds, path, standard_names, names):
         if n in ds.variables:
             return np.asarray(ds.variables[n][:], dtype=np.float64)
     raise InputError(path, f"no {standard_names[0]} coordinate; found {list(ds.variables)}", variable=standard_names[0])
-
-
-def _lon_near(lon, centre):
-    return (lon - centre + 180.0) % 360.0 - 180.0 + centre
 
 
 def _check_mask_covers(path, name, lon2d, lat2d, box):

@@ -6,6 +6,7 @@ import numpy as np
 from forecast.coast import raster_extent
 from forecast.errors import InputError, SceneError
 from forecast.projection import LocalProjection
+from forecast.readers.geometry import wrap_longitude
 
 
 def _cell_areas(lon2d, lat2d, projection: LocalProjection) -> np.ndarray:
@@ -46,17 +47,12 @@ def _lattice(bbox, projection, spacing_m, spacing_deg):
         ys = _multiples(y0, y0 + ny * spacing_m, spacing_m)
         x, y = (a.ravel() for a in np.meshgrid(xs, ys))
         lon, lat = projection.inverse(x, y)
-        lon = _lon_near(lon, 0.5 * (lon_min + lon_max))
+        lon = wrap_longitude(lon, 0.5 * (lon_min + lon_max))
     inside = (lon >= lon_min) & (lon <= lon_max) & (lat >= lat_min) & (lat <= lat_max)
     if not inside.any():
         key = "ice.spacing_deg" if spacing_deg is not None else "ice.spacing_m"
         raise SceneError(key, f"the spacing puts no particle inside the box {list(bbox)}")
     return lon, lat, x, y, inside
-
-
-def _lon_near(lon, centre):
-    """Longitudes wrapped into centre +- 180 (a box given in 0..360 stays in 0..360)."""
-    return (lon - centre + 180.0) % 360.0 - 180.0 + centre
 
 
 def _multiples(low, high, step):
@@ -82,7 +78,7 @@ def _subsamples(lon, lat, x, y, projection, spacing_m, spacing_deg, n):
     sx = x[:, None] + ox[None, :] * spacing_m
     sy = y[:, None] + oy[None, :] * spacing_m
     sub_lon, sub_lat = projection.inverse(sx, sy)
-    sub_lon = _lon_near(sub_lon, float(np.mean(lon)))
+    sub_lon = wrap_longitude(sub_lon, float(np.mean(lon)))
     cell_area = np.full(lon.shape, spacing_m * spacing_m)
     return sub_lon, sub_lat, sx, sy, np.full(sx.shape, spacing_m * spacing_m / n**2), cell_area
 
