@@ -46,13 +46,7 @@ class LocalProjection:
         """(x_min, y_min, x_max, y_max) m of the lon/lat box [lon_min, lat_min, lon_max,
         lat_max], its four edges sampled at ``samples`` points each (the box's edges are
         curves in this projection)."""
-        lon_min, lat_min, lon_max, lat_max = bbox
-        t = np.linspace(0.0, 1.0, samples)
-        lon = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(samples, lon_max),
-                              lon_max - (lon_max - lon_min) * t, np.full(samples, lon_min)])
-        lat = np.concatenate([np.full(samples, lat_min), lat_min + (lat_max - lat_min) * t,
-                              np.full(samples, lat_max), lat_max - (lat_max - lat_min) * t])
-        x, y = self.forward(lon, lat)
+        x, y = self.forward(*box_ring(bbox, samples))
         return float(x.min()), float(y.min()), float(x.max()), float(y.max())
 
     def vector_rotation(self, lon, lat):
@@ -63,3 +57,15 @@ class LocalProjection:
         x0, y0 = self.forward(lon, lat)
         x1, y1 = self.forward(lon + 1e-4, lat)
         return np.arctan2(y1 - y0, x1 - x0)
+
+
+def box_ring(bbox, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) of the lon/lat box [lon_min, lat_min, lon_max, lat_max] as a closed ring
+    walked anticlockwise, each of its four edges sampled at ``samples`` points."""
+    lon_min, lat_min, lon_max, lat_max = bbox
+    t = np.linspace(0.0, 1.0, samples)
+    lon = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(samples, lon_max),
+                          lon_max - (lon_max - lon_min) * t, np.full(samples, lon_min)])
+    lat = np.concatenate([np.full(samples, lat_min), lat_min + (lat_max - lat_min) * t,
+                          np.full(samples, lat_max), lat_max - (lat_max - lat_min) * t])
+    return lon, lat

@@ -8,7 +8,7 @@ from pyproj import Geod
 
 from forecast import coast
 from forecast.errors import InputError, SceneError
-from forecast.projection import LocalProjection
+from forecast.projection import LocalProjection, box_ring
 from forecast.seeding import seed_particles
 
 OPEN_SEA = (119.0, 38.3, 120.0, 39.1)       # central Bohai: no land
@@ -26,13 +26,7 @@ def _grid(bbox, step=0.05, margin=0.3):
 
 def _box_area_m2(bbox, n=2000):
     """Ellipsoidal area of a lon/lat box (pyproj Geod, edges densified along parallels)."""
-    lon_min, lat_min, lon_max, lat_max = bbox
-    t = np.linspace(0.0, 1.0, n)
-    lons = np.concatenate([lon_min + (lon_max - lon_min) * t, np.full(n, lon_max),
-                           lon_max - (lon_max - lon_min) * t, np.full(n, lon_min)])
-    lats = np.concatenate([np.full(n, lat_min), lat_min + (lat_max - lat_min) * t,
-                           np.full(n, lat_max), lat_max - (lat_max - lat_min) * t])
-    area, _ = Geod(ellps="WGS84").polygon_area_perimeter(lons, lats)
+    area, _ = Geod(ellps="WGS84").polygon_area_perimeter(*box_ring(bbox, n))
     return abs(area)
 
 
