@@ -38,7 +38,7 @@ split still ends above the limit, that result is kept with a warning.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

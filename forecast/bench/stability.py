@@ -43,7 +43,6 @@ dt_c = M l^2 / (c zeta_max (1 + e^-2)) (solver.rheology.viscous_plastic).
 from __future__ import annotations
 
 import json
-import json
 import os
 import re
 import time
