@@ -22,7 +22,6 @@ existing scheduler.
 """
 from __future__ import annotations
 
-import ctypes
 import json
 import logging
 import os
@@ -150,19 +149,11 @@ def _serve(config: dict) -> int:
 
 
 def main() -> int:
-    from service import logs
+    from service.worker import child_setup
 
     config = json.loads(sys.stdin.read())
-    if sys.platform.startswith("linux"):
-        # SIGTERM, not SIGKILL, when the service dies: the handler closes the worker processes too
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != int(config["parent_pid"]):
-        return 3
-    if config.get("nice"):
-        os.nice(int(config["nice"]))
-    logs.configure(config.get("log_level", "INFO"))
-    for secret in config.get("secrets", []):
-        logs.redact(secret)
+    # SIGTERM, not SIGKILL, when the service dies: the handler closes the worker processes too
+    child_setup(config, signal.SIGTERM)
     return _serve(config)
 
 

@@ -32,13 +32,25 @@ log = logging.getLogger("icedrift.worker")
 EXIT_PARENT_GONE = 3
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Linux: ask the kernel to kill this process if the service dies (PR_SET_PDEATHSIG)."""
+def _die_with_parent(parent_pid: int, signum: int = signal.SIGKILL) -> None:
+    """Linux: ask the kernel to send ``signum`` to this process if the service dies
+    (PR_SET_PDEATHSIG); exit now if it already has."""
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)
+        libc.prctl(1, signum, 0, 0, 0)
     if os.getppid() != parent_pid:
         sys.exit(EXIT_PARENT_GONE)
+
+
+def child_setup(config: dict, signum: int = signal.SIGKILL) -> None:
+    """What a process the service starts (this worker, service.cluster) does first with
+    its stdin configuration: die with the service, lower its priority, set up logging."""
+    _die_with_parent(int(config["parent_pid"]), signum)
+    if config.get("nice"):
+        os.nice(int(config["nice"]))  # the API process keeps priority over the computation
+    logs.configure(config.get("log_level", "INFO"))
+    for secret in config.get("secrets", []):
+        logs.redact(secret)
 
 
 class Heartbeat(threading.Thread):
@@ -164,12 +176,7 @@ def run_job(config: dict) -> int:
 
 def main() -> int:
     config = json.loads(sys.stdin.read())
-    _die_with_parent(int(config["parent_pid"]))
-    if config.get("nice"):
-        os.nice(int(config["nice"]))  # the API process keeps priority over the computation
-    logs.configure(config.get("log_level", "INFO"))
-    for secret in config.get("secrets", []):
-        logs.redact(secret)
+    child_setup(config)
     return run_job(config)
 
 
