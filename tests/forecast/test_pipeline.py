@@ -123,14 +123,18 @@ natural_frequency_hz = 0.5
 """
 
 
-@pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("inputs")
+def write_scene_folder(folder: Path) -> Path:
+    """The scene's ice, atmosphere and tide files and scene.toml, written into ``folder``."""
     write_ice(folder / "ice.nc")
     write_atmosphere(folder / "atmosphere.nc")
     write_tides(folder / "tides.nc")
     (folder / "scene.toml").write_text(SCENE)
     return folder
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory) -> Path:
+    return write_scene_folder(tmp_path_factory.mktemp("inputs"))
 
 
 @pytest.fixture(scope="module")

@@ -13,19 +13,14 @@ from forecast.scene import load_scene
 from forecast.simulation import Bookkeeping, build_model
 from forecast.skips import stress_speed_bound
 
-from .test_pipeline import SCENE, write_atmosphere, write_ice, write_tides
+from .test_pipeline import write_scene_folder
 
 STEPS = 30  # 30 min at dt 60 s: the spin-up is over (e-folding about 6 min)
 
 
 @pytest.fixture(scope="module")
 def inputs_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("skips")
-    write_ice(folder / "ice.nc")
-    write_atmosphere(folder / "atmosphere.nc")
-    write_tides(folder / "tides.nc")
-    (folder / "scene.toml").write_text(SCENE)
-    return folder
+    return write_scene_folder(tmp_path_factory.mktemp("skips"))
 
 
 def _model(folder, *sets):
