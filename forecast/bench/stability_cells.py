@@ -120,7 +120,7 @@ def steady_free_drift(cell: Cell) -> tuple[float, float]:
     if tau <= 0.0:
         return 0.0, 0.0
     drag = phys.water_density * phys.water_drag
-    rotation = phys.ice_density * cell.thickness * 2.0 * 7.2921e-5 * math.sin(math.radians(LATITUDE))
+    rotation = phys.ice_density * cell.thickness * 2.0 * IceParams().earth_rotation * math.sin(math.radians(LATITUDE))
     q = (-rotation ** 2 + math.sqrt(rotation ** 4 + 4.0 * drag ** 2 * tau ** 2)) / (2.0 * drag ** 2)
     speed = math.sqrt(q)
     return speed, phys.ice_density * cell.thickness / (drag * speed)
