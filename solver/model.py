@@ -31,7 +31,7 @@ from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
-from .neighbours import LARGE_FACTOR, spatial_order
+from .neighbours import spatial_order
 from .params import IceParams
 from .small_sets import PARALLEL, SERIAL, Kernels, first_bad_alive, scatter_smoothing_length, search_cell_length
 from .state import ParticleState
@@ -283,7 +283,7 @@ class DynamicsModel:
             # cells of the search's small-l grid (solver.neighbours.build_neighbours): a few
             # particles with a large l do not coarsen the memory order of the rest
             sl_alive = state.smoothing_length[idx]
-            lcell = float(search_cell_length(sl_alive, LARGE_FACTOR))
+            lcell = float(search_cell_length(sl_alive))
             idx = idx[spatial_order(state.x[idx], state.y[idx], self.support * lcell)]
         n = idx.size
         x = state.x[idx]

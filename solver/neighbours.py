@@ -135,6 +135,14 @@ def _fill(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy,
 LARGE_FACTOR = 2.0   # a smoothing length above this many times the median is "large"
 
 
+@njit(cache=True)
+def split_length(smoothing_length):
+    """LARGE_FACTOR times the median of at most ~4096 evenly strided smoothing lengths (m):
+    above it a particle goes to the search's large-l cell grid. (A full median of 1e6
+    points costs as much as a tenth of the search.)"""
+    return LARGE_FACTOR * np.median(smoothing_length[::max(1, smoothing_length.shape[0] // 4096)])
+
+
 @njit(cache=True, parallel=True)
 def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s,
                      large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split, l_max,
@@ -203,9 +211,7 @@ def build_neighbours(x, y, smoothing_length, n_query, kind):
     for i in range(n):
         if smoothing_length[i] > lmax:
             lmax = smoothing_length[i]
-    # the median of at most ~4096 evenly strided points: a full median of 1e6 points costs
-    # as much as a tenth of the search
-    l_split = LARGE_FACTOR * np.median(smoothing_length[::max(1, n // 4096)])
+    l_split = split_length(smoothing_length)
     offsets = np.zeros(n_query + 1, np.int64)
     if lmax <= l_split:
         cell = support_radius(lmax, kind)

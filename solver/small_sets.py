@@ -105,13 +105,11 @@ def first_bad_alive(alive, finite_arrays, positive_arrays):
 
 
 @njit(cache=True)
-def search_cell_length(smoothing_length, large_factor):
-    """min(max l, large_factor median(l over an even stride of at most ~4096 points)) (m):
-    the smoothing length of the neighbour search's small-l cell grid
-    (solver.neighbours.build_neighbours), in one compiled call."""
-    n = smoothing_length.shape[0]
-    stride = max(1, n // 4096)
-    return min(np.max(smoothing_length), large_factor * np.median(smoothing_length[::stride]))
+def search_cell_length(smoothing_length):
+    """min(max l, ``solver.neighbours.split_length``) (m): the smoothing length of the
+    neighbour search's small-l cell grid (solver.neighbours.build_neighbours), in one
+    compiled call."""
+    return min(np.max(smoothing_length), _neighbours.split_length(smoothing_length))
 
 
 @njit(cache=True)
