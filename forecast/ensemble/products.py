@@ -188,12 +188,12 @@ def open_reference(scene, settings):
     return reader, when
 
 
-def reference_scores(results, fields: EnsembleFields, scene, settings) -> dict | None:
+def reference_scores(results, fields: EnsembleFields, scene, settings, opened) -> dict | None:
     """SPS of the ensemble and IIEE of each member against ``ensemble.reference`` (km2),
-    at ``ensemble.reference_time`` (default the run's end)."""
+    at ``ensemble.reference_time`` (default the run's end); ``opened``: what
+    :func:`open_reference` returned before the members ran."""
     from forecast.metrics import integrated_ice_edge_error
 
-    opened = open_reference(scene, settings)
     if opened is None:
         return None
     reader, when = opened

@@ -260,7 +260,7 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
         draws = draw_members(settings)
         for draw in draws:
             perturb_scene(scene, draw)   # refuse out-of-bounds perturbed settings before any member runs
-        open_reference(scene, settings)  # and a bad reference file or time
+        reference = open_reference(scene, settings)  # and a bad reference file or time
         with ensemble_client(scheduler, workers, settings.members) as client:
             t = wallclock.perf_counter()
             shared = client.scatter(inputs, broadcast=True, hash=False)
@@ -282,7 +282,7 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
                               _attributes(scene, settings, digest))
         report = {"scene": scene.name, "members": settings.members, "seed": settings.seed,
                   "platforms": platform_products(results, scene, settings.quantiles),
-                  "verification": reference_scores(results, fields, scene, settings)}
+                  "verification": reference_scores(results, fields, scene, settings, reference)}
         _write_json(_clean(report), work / "ensemble_report.json")
         timings["products_s"] = wallclock.perf_counter() - t
         timings["total_s"] = wallclock.perf_counter() - started
