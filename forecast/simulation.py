@@ -446,7 +446,7 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
             ice_strength=phys.ice_strength, strength_concentration_exponent=phys.strength_concentration_exponent,
             ellipse_ratio=phys.ellipse_ratio, delta_min=phys.minimum_deformation,
             replacement_pressure=phys.replacement_pressure, tilt=phys.tilt,
-            earth_rotation=7.2921e-5 if phys.coriolis else 0.0)
+            earth_rotation=IceParams.earth_rotation if phys.coriolis else 0.0)
     except ValueError as exc:
         raise SceneError("physics", str(exc)) from None
     if phys.rheology == "free-drift":
