@@ -44,15 +44,18 @@ _PATH_KEYS = (("ice.file", "ice", "file"), ("ice.thickness_file", "ice", "thickn
               ("forcing.tides", "forcing", "tides"), ("domain.land", "domain", "land"))
 
 
-def confine(scene: Scene, data_dir: Path) -> None:
-    """Raise PathEscape unless every input file of ``scene`` lies inside ``data_dir``.
+def confine(scene: Scene, data_dir: Path, ensemble=None) -> None:
+    """Raise PathEscape unless every input file of ``scene`` (and the reference file of
+    its ``ensemble`` settings, when given) lies inside ``data_dir``.
 
     The scene's paths are already absolute; resolving them again follows any symlink,
     so a link inside the data folder pointing out of it is refused too.
     """
     root = Path(data_dir).resolve()
-    for key, section, field in _PATH_KEYS:
-        value = getattr(getattr(scene, section), field)
+    named = [(key, getattr(getattr(scene, section), field)) for key, section, field in _PATH_KEYS]
+    if ensemble is not None:
+        named.append((f"{ENSEMBLE}.reference", ensemble.reference))
+    for key, value in named:
         if value is None or (key == "domain.land" and value in ("gshhg", "none")):
             continue
         if not Path(value).resolve().is_relative_to(root):
@@ -128,10 +131,7 @@ def build_ensemble(mapping: dict, data_dir: Path):
         scene, ensemble = ensemble_from_mapping(mapping, Path(data_dir))
     else:
         scene, ensemble = scene_from_mapping(mapping, Path(data_dir)), None
-    confine(scene, data_dir)
-    if ensemble is not None and ensemble.reference is not None:
-        if not Path(ensemble.reference).resolve().is_relative_to(Path(data_dir).resolve()):
-            raise PathEscape(f"{ENSEMBLE}.reference", ensemble.reference)
+    confine(scene, data_dir, ensemble)
     return scene, ensemble
 
 
