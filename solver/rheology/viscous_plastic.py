@@ -115,7 +115,7 @@ def mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, g
 
 
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
-def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
+def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12,
                       offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                       bx, by, u_water, v_water, coriolis, water_coefficient, cos_turn, sin_turn,
@@ -368,7 +368,7 @@ class ViscousPlastic:
         relaxation = np.empty(work.n_real)
         kernel = pseudo_iterations if numba.get_num_threads() > 1 else pseudo_iterations_serial
         done, residual = kernel(
-            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
+            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
             work.smoothing_length, work.floe_thickness, work.strength,
             work.s11, work.s22, work.s12,
             work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
