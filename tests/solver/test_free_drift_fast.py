@@ -74,6 +74,8 @@ def test_fused_step_matches_general_step(monkeypatch, tilt, interval, threshold)
     assert fused.floe_thickness[21] > 0.31   # the squeezed particles ridged in both runs
     for a, b in zip(dg, df):
         assert (a.iterations, a.substeps, a.retired_count) == (b.iterations, b.substeps, b.retired_count)
+        # sums over the particles in another order (the pass's prange reduction against
+        # numpy's pairwise sums) on states equal to RTOL: 1e-10 allows both
         for field in ("kinetic_energy", "total_mass", "momentum_x", "momentum_y", "cfl"):
             assert getattr(a, field) == pytest.approx(getattr(b, field), rel=1e-10, abs=1e-300), field
         # the residual is the last Newton change of the drag speed, at rounding level
