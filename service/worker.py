@@ -114,17 +114,18 @@ class MemberLog:
                         extra={"forecast_id": self.job_id, "member": member})
 
 
-def _run(job, config: dict, sf, attempt: int, beat: Heartbeat):
-    """Run the job's scene: a deterministic forecast, or an ensemble on the dask
-    scheduler the pool handed over. Returns (scene, success message)."""
+def _run(job, config: dict, sf, attempt: int, beat: Heartbeat, extra: dict) -> str:
+    """Run the job's scene: a deterministic forecast (and its map page data), or an
+    ensemble on the dask scheduler the pool handed over. Returns the success message."""
     from forecast.pipeline import run_forecast
     from service.scenes import build_ensemble
 
     scene, ensemble = build_ensemble(job.scene, Path(config["data_dir"]))
     if ensemble is None:
         result = run_forecast(scene, Path(config["run_dir"]), progress=beat.progress, cancel=beat.stop.is_set)
+        _prepare_map_page(Path(config["run_dir"]), scene, extra)
         resumed = f", resumed at step {result.resumed_from_iteration}" if result.resumed_from_iteration else ""
-        return scene, f"done, {len(result.warnings)} warning(s){resumed}"
+        return f"done, {len(result.warnings)} warning(s){resumed}"
     from forecast.ensemble.runner import run_ensemble
 
     members.reset(sf, job.id, attempt, ensemble.members)
@@ -132,12 +133,12 @@ def _run(job, config: dict, sf, attempt: int, beat: Heartbeat):
                           progress=beat.progress, cancel=beat.stop.is_set,
                           on_member=MemberLog(sf, job.id, attempt))
     warned = sum(1 for m in result.record["members"] if m["warnings"])
-    return scene, (f"done, {ensemble.members} members on {result.record['cluster']['worker_processes_used']} "
-                   f"worker process(es), {warned} member(s) with warnings")
+    return (f"done, {ensemble.members} members on {result.record['cluster']['worker_processes_used']} "
+            f"worker process(es), {warned} member(s) with warnings")
 
 
 def run_job(config: dict) -> int:
-    from service.scenes import is_ensemble, public_message
+    from service.scenes import public_message
 
     job_id, attempt = config["job_id"], int(config["attempt"])
     extra = {"forecast_id": job_id, "attempt": attempt}
@@ -148,7 +149,7 @@ def run_job(config: dict) -> int:
     beat.start()
     log.info("run started", extra=extra)
     try:
-        scene, done_message = _run(job, config, sf, attempt, beat)
+        done_message = _run(job, config, sf, attempt, beat, extra)
     except Cancelled:
         beat.done.set()
         if beat.parent_gone:
@@ -166,8 +167,6 @@ def run_job(config: dict) -> int:
         jobs.finish(sf, job_id, attempt, "failed", error=f"internal error: {type(exc).__name__}: {exc}")
         log.exception("run failed with an internal error", extra={**extra, "status": "failed"})
         return 0
-    if not is_ensemble(job.scene):   # an ensemble has no fields.nc of its own to map
-        _prepare_map_page(Path(config["run_dir"]), scene, extra)
     beat.done.set()
     jobs.finish(sf, job_id, attempt, "succeeded", message=done_message)
     log.info("run succeeded", extra={**extra, "status": "succeeded"})
