@@ -198,6 +198,9 @@ def reference_scores(results, fields: EnsembleFields, scene, settings, opened) -
         return None
     reader, when = opened
     k = _reference_index(fields.times_hours, scene, when)
+    if k < 0:   # open_reference checked the time against the schedule; the fields must hold it
+        raise RuntimeError(f"ensemble fields have no output at the reference time {_iso(when)} "
+                           f"(hours {list(fields.times_hours)})")
     t = np.datetime64(when.replace(tzinfo=None), "s")
     lon2d, lat2d = np.meshgrid(fields.lon, fields.lat)
     reference = reader.get(["sea_ice_area_fraction"], t, lon2d, lat2d)["sea_ice_area_fraction"]
