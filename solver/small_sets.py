@@ -11,7 +11,7 @@ bit-identical, checked by tests/solver/test_small_sets.py).
 
 ``build_neighbours`` is itself serial but calls the parallel count and fill passes;
 its twin here is compiled with those names bound to their serial twins. The density
-summation is the exception (see ``SERIAL``). Also here: the per-step glue of a step
+summation is the exception to bit-identity (see ``SERIAL``). Also here: the per-step glue of a step
 as single compiled passes (state checks, the search cell length, the smoothing-length
 update of seed eq. 10), each the same arithmetic as the numpy it replaced.
 """
@@ -28,7 +28,7 @@ from numba import njit
 from . import neighbours as _neighbours
 from .momentum import explicit_acceleration, explicit_acceleration_serial
 from .serial import serial_twin
-from .sph import gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
+from .sph import PAIR_SUM_FASTMATH, gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
 
 
 def _twin_with(serial_kernel, replaced: dict, **flags):
@@ -66,11 +66,16 @@ class Kernels:
 
 PARALLEL = Kernels(_neighbours.build_neighbours, mass_density_summation, pair_kernel_gradients,
                    gradient_correction, mass_weighted_gradients, explicit_acceleration)
-# the density summation keeps its parallel compilation: with fast-math its serial twin
-# sums the neighbours in another order (reassociated, contracted multiply-adds) and
-# differs in the last bits, which the seed case's reproducibility across versions does
-# not allow; the explicit acceleration has a hand-written serial kernel that agrees
-SERIAL = Kernels(build_neighbours_serial, mass_density_summation, serial_twin(pair_kernel_gradients, fastmath=True),
+# The density summation's serial twin sums M_k = m_k W(0, l_k) + sum_j m_j W_kj in list
+# order (PAIR_SUM_FASTMATH: no reassociation, so the order does not depend on the CPU's
+# vector width). Its parallel compilation is vectorised by LLVM (8 lanes x 4 partial
+# sums with AVX-512, then a tree) and no serial compilation reproduces that order, so
+# the two differ by rounding: |dM| / M <= 2 (n_k + 1) eps for n_k neighbours, about
+# 1e-15 (tests/solver/test_small_sets.py). The serial one saves a thread-pool launch
+# per call (60-90 CPU us, much more wall time under load) and is deterministic; the
+# seed case's products move by rounding (docs/bench/seed-solver-step.md). The explicit
+# acceleration has a hand-written serial kernel that agrees to the bit.
+SERIAL = Kernels(build_neighbours_serial, serial_twin(mass_density_summation, fastmath=PAIR_SUM_FASTMATH), serial_twin(pair_kernel_gradients, fastmath=True),
                  serial_twin(gradient_correction), serial_twin(mass_weighted_gradients), explicit_acceleration_serial)
 
 
