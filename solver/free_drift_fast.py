@@ -27,8 +27,8 @@ workspace are in cell order, k with i = idx[k]) can do all of it:
   pass 2 (``free_drift_commit``): scatter x, y, u, v and zero stress into the state,
     the cache of positions and the workspace, and on refresh steps the smoothing
     length l = l0 clip((M0 / M)^(1/2)) (seed eq. 10) with its CFL number.
-The density summation stays ``solver.sph.mass_density_summation`` on the existing
-lists, called on refresh steps only (every ``derived_interval`` steps).
+The density summation is the model's (``solver.small_sets``: serial below
+``parallel_threshold``) on the existing lists, called on refresh steps only (every ``derived_interval`` steps).
 
 Pass 1's fastmath is every LLVM flag except nnan and ninf, so that the finiteness
 checks are not folded away; its arithmetic is that of the general path (the tests
@@ -47,7 +47,6 @@ from .errors import UnstableError
 from .momentum import free_drift_velocity
 from .rheology.free_drift import FreeDrift
 from .serial import serial_twin
-from .sph import mass_density_summation
 
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 TILT_NONE, TILT_FROM_CURRENTS, TILT_SSH = 0, 1, 2
@@ -322,8 +321,8 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
         model._steps_since_refresh = 0
         work.x[:n] = nxt[0][idx]
         work.y[:n] = nxt[1][idx]
-        density = mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, n, work.offsets,
-                                         work.neighbours, model.kind)
+        density = model._kernels(n).mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, n,
+                                                           work.offsets, work.neighbours, model.kind)
         model._derived(state, idx, work, density)
         c["floe_thickness"] = work.floe_thickness.copy()
     commit = free_drift_commit_serial if serial else free_drift_commit

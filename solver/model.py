@@ -26,14 +26,15 @@ import numpy as np
 
 from .boundaries import Boundaries
 from .boundaries_raster import LandRaster
-from .diagnostics import StepDiagnostics, alive_picker as _alive_picker, fill_totals
+from .diagnostics import StepDiagnostics, fill_totals
 from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import spatial_order
 from .params import IceParams
-from .small_sets import PARALLEL, SERIAL, Kernels, first_bad_alive, scatter_smoothing_length, search_cell_length
+from .small_sets import (PARALLEL, SERIAL, Kernels, cache_matches, first_bad_alive, scatter_smoothing_length,
+                         search_cell_length)
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -182,6 +183,9 @@ class DynamicsModel:
         if c is None:
             return False
         idx = c["index"]
+        arrays = (state.x, state.y, state.mass, state.floe_thickness)
+        if state.alive.dtype == np.bool_ and all(a.dtype == np.float64 and a.ndim == 1 for a in arrays):
+            return bool(cache_matches(state.alive, idx, *arrays, c["x"], c["y"], c["mass"], c["floe_thickness"]))
         if idx.shape[0] != state.n_alive or not state.alive[idx].all():
             return False
         return bool((state.x[idx] == c["x"]).all() and (state.y[idx] == c["y"]).all()
@@ -527,12 +531,8 @@ class DynamicsModel:
             return fused
         self._check_state(state)
         diag = StepDiagnostics()
-        pick = _alive_picker(state.alive)
-        speed = np.hypot(pick(state.u), pick(state.v))
-        if speed.size:
-            cfl = float(np.max(speed * dt / pick(state.smoothing_length)))
-        else:
-            cfl = 0.0
+        fill_totals(diag, state, dt)      # its CFL number max |V^n| dt / l decides the substeps
+        cfl = diag.cfl
         substeps = max(1, math.ceil(cfl / self.max_cfl))
         if substeps > 1:
             diag.warnings.append(f"step of {dt:g} s split into {substeps} substeps: particles would "

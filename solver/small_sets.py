@@ -131,3 +131,23 @@ def scatter_smoothing_length(smoothing_length, reference_smoothing_length, refer
         elif ratio > high:
             ratio = high
         smoothing_length[k] = reference_smoothing_length[k] * ratio
+
+
+@njit(cache=True)
+def cache_matches(alive, index, x, y, mass, floe_thickness, cached_x, cached_y, cached_mass, cached_floe):
+    """True when the alive particles are exactly ``index`` (int64, in workspace order) and
+    their x, y, mass and floe thickness equal the cached arrays (m, m, kg, m; exact
+    comparison, NaN never equal): the workspace of the last rebuild still describes the
+    state. One compiled pass instead of eight array operations."""
+    count = 0
+    for i in range(alive.shape[0]):
+        if alive[i]:
+            count += 1
+    if count != index.shape[0]:
+        return False
+    for p in range(index.shape[0]):
+        k = index[p]
+        if not (alive[k] and x[k] == cached_x[p] and y[k] == cached_y[p] and mass[k] == cached_mass[p]
+                and floe_thickness[k] == cached_floe[p]):
+            return False
+    return True

@@ -77,7 +77,12 @@ class ParticleState:
         )
 
     def copy(self) -> "ParticleState":
-        return ParticleState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+        return ParticleState(**{name: getattr(self, name).copy() for name in ARRAY_NAMES})
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """The arrays by field name, in declaration order."""
+        return {name: getattr(self, name) for name in ARRAY_NAMES}
+
+
+# the field names, listed once: dataclasses.fields() costs more than the per-step checks it feeds
+ARRAY_NAMES = tuple(f.name for f in fields(ParticleState))
