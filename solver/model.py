@@ -33,7 +33,8 @@ from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import spatial_order
 from .params import IceParams
-from .small_sets import (PARALLEL, SERIAL, Kernels, cache_matches, first_bad_alive, scatter_smoothing_length,
+from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, cache_matches, first_bad_alive,
+                         forcing_terms, gather_finite, load_velocity_stress, scatter_smoothing_length, scatter_step,
                          search_cell_length)
 from .state import ParticleState
 from .workspace import Workspace
@@ -43,6 +44,8 @@ SMOOTHING_PASSES = 2    # fixed-point passes of the smoothing length at a skin-l
 FINITE_FIELDS = ("x", "y", "lat", "u", "v", "mass", "floe_thickness", "smoothing_length",
                  "reference_smoothing_length")
 POSITIVE_FIELDS = ("mass", "floe_thickness", "reference_smoothing_length")
+# dynamics forcing arrays gathered at the alive particles, checked finite, every step
+FORCING_FIELDS = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water")
 
 
 class DynamicsModel:
@@ -463,44 +466,41 @@ class DynamicsModel:
 
     # ------------------------------------------------------------------ step
     def _load_forcing(self, work: Workspace, state, forcing: DynamicsForcing, idx, dt):
+        """Forcing of the particles ``idx`` into the workspace: b = tilt + tau_a / M (tilt
+        from the currents, dU_w/dt + f k x U_w, or -g grad(ssh), or none), f = 2 Omega
+        sin(lat), and the current at the end of the step U_w + (dt/2) dU_w/dt. The six
+        forcing arrays are gathered and checked in one compiled pass."""
         p = self.params
         n = state.n
-        gathered = {}
-        for name in ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water"):
+        arrays = []
+        for name in FORCING_FIELDS:
             arr = getattr(forcing, name)
             if arr is None or np.shape(arr) != (n,):
                 raise StateError(f"DynamicsForcing.{name} must have shape ({n},), got "
                                  f"{None if arr is None else np.shape(arr)}")
-            values = np.asarray(arr, np.float64)[idx]   # gathered once, checked, then used
-            if not np.isfinite(values).all():
-                raise StateError(f"DynamicsForcing.{name} has non-finite values at alive particles")
-            gathered[name] = values
+            arrays.append(np.ascontiguousarray(arr, np.float64))
+        gathered = np.empty((len(FORCING_FIELDS), idx.size))   # gathered once, checked, then used
+        bad = gather_finite(idx, tuple(arrays), gathered)
+        if bad >= 0:
+            raise StateError(f"DynamicsForcing.{FORCING_FIELDS[bad]} has non-finite values at alive particles")
+        u_air, v_air, u_water, v_water, dudt, dvdt = gathered
         coriolis = 2.0 * p.earth_rotation * np.sin(np.radians(state.lat[idx]))
-        u_water = gathered["u_water"]
-        v_water = gathered["v_water"]
-        dudt = gathered["dudt_water"]
-        dvdt = gathered["dvdt_water"]
-        if p.tilt == "from-currents":
-            tilt_x = dudt - coriolis * v_water
-            tilt_y = dvdt + coriolis * u_water
-        elif p.tilt == "ssh":
+        tilt_x = np.zeros(idx.size)
+        tilt_y = np.zeros(idx.size)
+        if p.tilt == "ssh":
             if forcing.ssh_grad_x is None or forcing.ssh_grad_y is None:
                 raise StateError("tilt 'ssh' needs DynamicsForcing.ssh_grad_x and ssh_grad_y")
             tilt_x = -p.gravity * np.asarray(forcing.ssh_grad_x, np.float64)[idx]
             tilt_y = -p.gravity * np.asarray(forcing.ssh_grad_y, np.float64)[idx]
             if not (np.isfinite(tilt_x).all() and np.isfinite(tilt_y).all()):
                 raise StateError("DynamicsForcing.ssh_grad_x/ssh_grad_y have non-finite values")
-        else:
-            tilt_x = np.zeros(idx.size)
-            tilt_y = np.zeros(idx.size)
+        # the implicit drag acts on V^{n+1}: pair it with the current at the end of the step
+        forcing_terms(u_water, v_water, dudt, dvdt, coriolis, p.tilt == "from-currents", float(dt), tilt_x, tilt_y,
+                      work.u_water, work.v_water)
         bx, by = self._kernels(idx.size).explicit_acceleration(
-            gathered["u_air"], gathered["v_air"], tilt_x, tilt_y, work.floe_thickness,
-            p.air_density * p.air_drag / p.ice_density, idx.size)
+            u_air, v_air, tilt_x, tilt_y, work.floe_thickness, p.air_density * p.air_drag / p.ice_density, idx.size)
         work.bx[:] = bx
         work.by[:] = by
-        # the implicit drag acts on V^{n+1}: pair it with the current at the end of the step
-        work.u_water[:] = u_water + 0.5 * dt * dudt
-        work.v_water[:] = v_water + 0.5 * dt * dvdt
         work.coriolis[:] = coriolis
 
     def step(self, state: ParticleState, forcing: DynamicsForcing, dt: float) -> StepDiagnostics:
@@ -551,19 +551,26 @@ class DynamicsModel:
         if n == 0:
             return
         self._load_forcing(work, state, forcing, idx, dt)
-        u0 = state.u[idx]
-        v0 = state.v[idx]
-        work.u[:n] = u0
-        work.v[:n] = v0
-        work.u_old[:] = u0
-        work.v_old[:] = v0
-        parent = work.ghost_parent
-        refl = work.ghost_reflection
-        work.u[n:] = refl[:, 0] * u0[parent] + refl[:, 1] * v0[parent]
-        work.v[n:] = refl[:, 1] * u0[parent] + refl[:, 2] * v0[parent]
-        work.s11[:n] = state.s11[idx]
-        work.s22[:n] = state.s22[idx]
-        work.s12[:n] = state.s12[idx]
+        moving = (state.x, state.y, state.u, state.v, state.s11, state.s22, state.s12)
+        compiled = all(a.dtype == np.float64 and a.ndim == 1 for a in moving)
+        if compiled:
+            load_velocity_stress(idx, state.u, state.v, state.s11, state.s22, state.s12, work.ghost_parent,
+                                 work.ghost_reflection, work.u, work.v, work.u_old, work.v_old, work.s11, work.s22,
+                                 work.s12)
+        else:
+            u0 = state.u[idx]
+            v0 = state.v[idx]
+            work.u[:n] = u0
+            work.v[:n] = v0
+            work.u_old[:] = u0
+            work.v_old[:] = v0
+            parent = work.ghost_parent
+            refl = work.ghost_reflection
+            work.u[n:] = refl[:, 0] * u0[parent] + refl[:, 1] * v0[parent]
+            work.v[n:] = refl[:, 1] * u0[parent] + refl[:, 2] * v0[parent]
+            work.s11[:n] = state.s11[idx]
+            work.s22[:n] = state.s22[idx]
+            work.s12[:n] = state.s12[idx]
         history = np.zeros(max(int(getattr(self.rheology, "max_iterations", 1)),
                                int(getattr(self.rheology, "evp_subcycles", 1)), 1))
         iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
@@ -577,19 +584,20 @@ class DynamicsModel:
         y = work.y[:n].copy()
         sl = work.smoothing_length[:n]
         diag.limited_count += self.boundaries.limit_velocity(x, y, u, v, sl, dt)
-        if not (np.isfinite(u).all() and np.isfinite(v).all()):
+        if not advance_positions(x, y, u, v, float(dt)):      # x += dt u, y += dt v
             raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
                                 f"{self.rheology.name!r}; reduce dt or use method 'mevp'")
-        x += dt * u
-        y += dt * v
         self.boundaries.enforce_positions(x, y, sl)
-        state.x[idx] = x
-        state.y[idx] = y
-        state.u[idx] = u
-        state.v[idx] = v
-        state.s11[idx] = work.s11[:n]
-        state.s22[idx] = work.s22[:n]
-        state.s12[idx] = work.s12[:n]
+        if compiled:
+            scatter_step(idx, x, y, u, v, work.s11, work.s22, work.s12, *moving)
+        else:
+            state.x[idx] = x
+            state.y[idx] = y
+            state.u[idx] = u
+            state.v[idx] = v
+            state.s11[idx] = work.s11[:n]
+            state.s22[idx] = work.s22[:n]
+            state.s12[idx] = work.s12[:n]
         diag.neighbour_count = float(work.neighbours.shape[0] / n)
         leaving = self.boundaries.outside_open_boundary(x, y)
         if leaving.any():

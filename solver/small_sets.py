@@ -151,3 +151,86 @@ def cache_matches(alive, index, x, y, mass, floe_thickness, cached_x, cached_y, 
                 and floe_thickness[k] == cached_floe[p]):
             return False
     return True
+
+
+@njit(cache=True)
+def gather_finite(index, arrays, out):
+    """out[i, p] = arrays[i][index[p]] for the tuple of float64 (n,) ``arrays``; returns the
+    position in the tuple of the first array with a non-finite gathered value, or -1 (the
+    forcing gather and check of ``DynamicsModel._load_forcing`` in one pass)."""
+    bad = -1
+    for i in range(len(arrays)):
+        values = arrays[i]
+        for p in range(index.shape[0]):
+            value = values[index[p]]
+            out[i, p] = value
+            if bad < 0 and not math.isfinite(value):
+                bad = i
+    return bad
+
+
+@njit(cache=True)
+def forcing_terms(u_water, v_water, dudt, dvdt, coriolis, from_currents, dt, tilt_x, tilt_y, u_end, v_end):
+    """Tilt from the currents, dU_w/dt + f k x U_w (m/s2; left as given when not
+    ``from_currents``), and the current at the end of the step U_w + (dt/2) dU_w/dt (m/s),
+    in place: the same operations, in the same order, as the numpy they replaced."""
+    half = 0.5 * dt
+    for p in range(u_water.shape[0]):
+        if from_currents:
+            tilt_x[p] = dudt[p] - coriolis[p] * v_water[p]
+            tilt_y[p] = dvdt[p] + coriolis[p] * u_water[p]
+        u_end[p] = u_water[p] + half * dudt[p]
+        v_end[p] = v_water[p] + half * dvdt[p]
+
+
+@njit(cache=True)
+def load_velocity_stress(index, u, v, s11, s22, s12, ghost_parent, ghost_reflection, work_u, work_v, work_u_old,
+                         work_v_old, work_s11, work_s22, work_s12):
+    """The start of a substep: V^n (m/s) and sigma^n (N/m) of the particles ``index`` into
+    the workspace (V^n also as u_old, v_old), and the mirror ghosts' V_g = Q V_parent
+    (entries n_real + g; Q11, Q12, Q22 in ``ghost_reflection``)."""
+    n = index.shape[0]
+    for p in range(n):
+        k = index[p]
+        work_u[p] = u[k]
+        work_v[p] = v[k]
+        work_u_old[p] = u[k]
+        work_v_old[p] = v[k]
+        work_s11[p] = s11[k]
+        work_s22[p] = s22[k]
+        work_s12[p] = s12[k]
+    for g in range(ghost_parent.shape[0]):
+        q = ghost_parent[g]
+        a = work_u[q]
+        b = work_v[q]
+        work_u[n + g] = ghost_reflection[g, 0] * a + ghost_reflection[g, 1] * b
+        work_v[n + g] = ghost_reflection[g, 1] * a + ghost_reflection[g, 2] * b
+
+
+@njit(cache=True)
+def advance_positions(x, y, u, v, dt):
+    """x += dt u, y += dt v (m; semi-implicit Euler with V^{n+1}) in place when every
+    velocity is finite; returns False, moving nothing, otherwise."""
+    for p in range(u.shape[0]):
+        if not (math.isfinite(u[p]) and math.isfinite(v[p])):
+            return False
+    for p in range(u.shape[0]):
+        x[p] += dt * u[p]
+        y[p] += dt * v[p]
+    return True
+
+
+@njit(cache=True)
+def scatter_step(index, x, y, u, v, work_s11, work_s22, work_s12, state_x, state_y, state_u, state_v, state_s11,
+                 state_s22, state_s12):
+    """The end of a substep: positions, velocities and stresses of the particles ``index``
+    (workspace order) back into the state arrays."""
+    for p in range(index.shape[0]):
+        k = index[p]
+        state_x[k] = x[p]
+        state_y[k] = y[p]
+        state_u[k] = u[p]
+        state_v[k] = v[p]
+        state_s11[k] = work_s11[p]
+        state_s22[k] = work_s22[p]
+        state_s12[k] = work_s12[p]

@@ -73,3 +73,62 @@ def test_cache_matches_exactly_the_alive_set_and_values():
     assert not cache_matches(state.alive, index, *arrays, *cached)
     keep = index != 3                                      # ... and the lists without it match again
     assert cache_matches(state.alive, index[keep], *arrays, *[c[keep] for c in cached])
+
+
+def test_forcing_gather_and_terms_match_numpy():
+    from solver.small_sets import forcing_terms, gather_finite
+
+    rng = np.random.default_rng(12)
+    n = 40
+    index = rng.permutation(n)[:31]
+    arrays = tuple(rng.normal(0.0, 1.0, n) for _ in range(6))
+    out = np.empty((6, index.size))
+    assert gather_finite(index, arrays, out) == -1
+    assert all(np.array_equal(out[i], arrays[i][index]) for i in range(6))
+    arrays[3][index[5]] = np.inf
+    arrays[4][index[0]] = np.nan
+    assert gather_finite(index, arrays, out) == 3          # the first array with a bad value
+    missing = np.setdiff1d(np.arange(n), index)[0]
+    arrays[1][missing] = np.nan                            # a particle not gathered is not checked
+    arrays[3][index[5]] = arrays[4][index[0]] = 0.5
+    assert gather_finite(index, arrays, out) == -1
+    u_w, v_w, dudt, dvdt, f = (rng.normal(0.0, s, n) for s in (0.5, 0.5, 1e-4, 1e-4, 1e-4))
+    tilt_x, tilt_y, u_end, v_end = (np.full(n, 7.0) for _ in range(4))
+    forcing_terms(u_w, v_w, dudt, dvdt, f, True, 60.0, tilt_x, tilt_y, u_end, v_end)
+    assert np.array_equal(tilt_x, dudt - f * v_w) and np.array_equal(tilt_y, dvdt + f * u_w)
+    assert np.array_equal(u_end, u_w + 0.5 * 60.0 * dudt) and np.array_equal(v_end, v_w + 0.5 * 60.0 * dvdt)
+    forcing_terms(u_w, v_w, dudt, dvdt, f, False, 60.0, tilt_x, tilt_y, u_end, v_end)
+    assert np.array_equal(tilt_x, dudt - f * v_w)          # other tilts: left as the caller set them
+
+
+def test_substep_gather_advance_and_scatter_match_numpy():
+    from solver.small_sets import advance_positions, load_velocity_stress, scatter_step
+
+    rng = np.random.default_rng(13)
+    n_state, n = 30, 22
+    index = rng.permutation(n_state)[:n]
+    u, v, s11, s22, s12 = (rng.normal(0.0, 1.0, n_state) for _ in range(5))
+    parent = np.array([0, 4, 4, 21], np.int64)
+    reflection = rng.normal(0.0, 1.0, (parent.size, 3))
+    work = [np.full(n + parent.size, 9.0) for _ in range(2)] + [np.empty(n) for _ in range(2)] + \
+        [np.full(n + parent.size, 9.0) for _ in range(3)]
+    load_velocity_stress(index, u, v, s11, s22, s12, parent, reflection, *work)
+    wu, wv, wu_old, wv_old, w11, w22, w12 = work
+    u0, v0 = u[index], v[index]
+    assert np.array_equal(wu[:n], u0) and np.array_equal(wv[:n], v0)
+    assert np.array_equal(wu_old, u0) and np.array_equal(wv_old, v0)
+    assert np.array_equal(wu[n:], reflection[:, 0] * u0[parent] + reflection[:, 1] * v0[parent])
+    assert np.array_equal(wv[n:], reflection[:, 1] * u0[parent] + reflection[:, 2] * v0[parent])
+    assert np.array_equal(w11[:n], s11[index]) and np.all(w11[n:] == 9.0)   # ghost stress: the solver's
+    x, y = rng.uniform(0.0, 1e4, (2, n))
+    xe, ye = x + 60.0 * u0, y + 60.0 * v0
+    assert advance_positions(x, y, u0, v0, 60.0)
+    assert np.array_equal(x, xe) and np.array_equal(y, ye)
+    v0[3] = np.nan
+    assert not advance_positions(x, y, u0, v0, 60.0)
+    assert np.array_equal(x, xe)                            # nothing moved
+    state = [np.zeros(n_state) for _ in range(7)]
+    scatter_step(index, x, y, u0, v0, w11, w22, w12, *state)
+    for target, source in zip(state, (x, y, u0, v0, w11[:n], w22[:n], w12[:n])):
+        assert np.array_equal(target[index], source, equal_nan=True)
+    assert np.all(state[0][np.setdiff1d(np.arange(n_state), index)] == 0.0)
