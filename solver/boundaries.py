@@ -121,6 +121,42 @@ def coast_ghost_candidates(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y,
 
 
 @njit(cache=True)
+def coast_ghosts(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y):
+    """Mirror ghosts across the coast of the points within ``radius`` (m, per point) of
+    it, with a defined normal (|n| > 0.5): x_g = x + 2 s n (s the signed distance, n the
+    unit normal into land) and the reflection Q = I - 2 n n^T as (Q11, Q12, Q22).
+    Returns (parent int64, x_g, y_g, Q (n_g, 3)) in point order; the same arithmetic,
+    in the same order, as ``coast_ghost_candidates`` followed by the array formulation
+    of ``Boundaries.ghosts``."""
+    n = x.shape[0]
+    s_all = np.empty(n)
+    nx_all = np.empty(n)
+    ny_all = np.empty(n)
+    near = np.empty(n, np.bool_)
+    count = coast_ghost_candidates(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y, s_all, nx_all, ny_all,
+                                   near)
+    parent = np.empty(count, np.int64)
+    gx = np.empty(count)
+    gy = np.empty(count)
+    reflection = np.empty((count, 3))
+    g = 0
+    for k in range(n):
+        if not near[k]:
+            continue
+        s = s_all[k]
+        nxk = nx_all[k]
+        nyk = ny_all[k]
+        parent[g] = k
+        gx[g] = x[k] + 2 * s * nxk
+        gy[g] = y[k] + 2 * s * nyk
+        reflection[g, 0] = 1 - 2 * nxk * nxk
+        reflection[g, 1] = -2 * nxk * nyk
+        reflection[g, 2] = 1 - 2 * nyk * nyk
+        g += 1
+    return parent, gx, gy, reflection
+
+
+@njit(cache=True)
 def outside_box(x, y, x0, y0, x1, y1, out):
     """out[k] = the point is outside [x0, x1] x [y0, y1] or not finite (in place)."""
     for k in range(x.shape[0]):
@@ -208,6 +244,12 @@ class Boundaries:
         """Mirror ghosts of the points (x, y) within ``radius`` (m, per point) of a boundary.
 
         Returns (parent int64, ghost_x, ghost_y, reflection (n, 3) as Q11, Q12, Q22)."""
+        coast = self.coast is not None and self.coast.any_land
+        if self.walls is None and coast:
+            # coast only: one compiled pass (``coast_ghosts``), the same ghosts as below
+            return coast_ghosts(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
+                                np.ascontiguousarray(np.broadcast_to(radius, np.shape(x)), dtype=np.float64),
+                                *self.coast.raster_args())
         parents, gxs, gys, refl = [], [], [], []
 
         def add(mask, gx, gy, q11, q12, q22):
@@ -231,7 +273,7 @@ class Boundaries:
             for mask_x, gx in near_x:
                 for mask_y, gy in near_y:
                     add(mask_x & mask_y, gx, gy, -1.0, 0.0, -1.0)
-        if self.coast is not None and self.coast.any_land:
+        if coast:
             s, nx, ny = np.empty(x.shape), np.empty(x.shape), np.empty(x.shape)
             mask = np.empty(x.shape, np.bool_)
             radius = np.ascontiguousarray(np.broadcast_to(radius, x.shape), dtype=np.float64)

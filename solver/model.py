@@ -33,9 +33,9 @@ from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import spatial_order
 from .params import IceParams
-from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, cache_matches, first_bad_alive,
-                         forcing_terms, gather_finite, load_velocity_stress, scatter_smoothing_length, scatter_step,
-                         search_cell_length)
+from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, cache_matches, derived_fields,
+                         first_bad_alive, forcing_terms, gather_alive, gather_finite, load_velocity_stress,
+                         scatter_smoothing_length, scatter_step, search_cell_length)
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -293,16 +293,26 @@ class DynamicsModel:
             lcell = float(search_cell_length(sl_alive))
             idx = idx[spatial_order(state.x[idx], state.y[idx], self.support * lcell)]
         n = idx.size
-        x = state.x[idx]
-        y = state.y[idx]
-        sl = state.smoothing_length[idx]
-        mass = state.mass[idx]
+        fields = (state.x, state.y, state.smoothing_length, state.mass, state.floe_thickness, state.mass_density,
+                  state.mean_thickness, state.concentration)
+        compiled = all(a.dtype == np.float64 and a.ndim == 1 for a in fields)
+        if compiled:
+            x, y, sl, mass = gather_alive(idx, state.x, state.y, state.smoothing_length, state.mass)
+        else:
+            x = state.x[idx]
+            y = state.y[idx]
+            sl = state.smoothing_length[idx]
+            mass = state.mass[idx]
         parent, gx, gy, reflection = self.boundaries.ghosts(x, y, self.support * sl)
-        x_all = np.concatenate([x, gx])
-        y_all = np.concatenate([y, gy])
-        l_all = np.concatenate([sl, sl[parent]])
-        m_all = np.concatenate([mass, mass[parent]])
-        search = l_all * (1.0 + self.neighbour_skin / self.support)
+        skin_factor = 1.0 + self.neighbour_skin / self.support
+        if compiled:
+            x_all, y_all, l_all, m_all, search = append_ghosts(x, y, sl, mass, parent, gx, gy, skin_factor)
+        else:
+            x_all = np.concatenate([x, gx])
+            y_all = np.concatenate([y, gy])
+            l_all = np.concatenate([sl, sl[parent]])
+            m_all = np.concatenate([mass, mass[parent]])
+            search = l_all * skin_factor
         kern = self._kernels(n)
         offsets, neighbours = kern.build_neighbours(x_all, y_all, search, n, self.kind)
         density = kern.mass_density_summation(x_all, y_all, m_all, l_all, n, offsets, neighbours, self.kind)
@@ -310,17 +320,22 @@ class DynamicsModel:
         if self.neighbour_skin > 0 and n:
             l_all, density, l_min = self._iterate_smoothing(state, idx, x_all, y_all, m_all, l_all, density,
                                                            offsets, neighbours, l_min)
-        floe = state.floe_thickness[idx].copy()
-        mean_thickness = density / p.ice_density
-        floe = np.maximum(floe, mean_thickness)          # ridging rule: A <= 1
-        concentration = np.minimum(1.0, mean_thickness / floe)
+        if compiled:
+            floe, mean_thickness, concentration, density_all = derived_fields(
+                idx, density, parent, p.ice_density, state.floe_thickness, state.mass_density,
+                state.mean_thickness, state.concentration)
+        else:
+            floe = state.floe_thickness[idx].copy()
+            mean_thickness = density / p.ice_density
+            floe = np.maximum(floe, mean_thickness)          # ridging rule: A <= 1
+            concentration = np.minimum(1.0, mean_thickness / floe)
+            state.mass_density[idx] = density
+            state.mean_thickness[idx] = mean_thickness
+            state.concentration[idx] = concentration
+            state.floe_thickness[idx] = floe
+            density_all = np.concatenate([density, density[parent]])
         strength = p.ice_strength * mean_thickness * np.exp(
             -p.strength_concentration_exponent * (1.0 - concentration))
-        state.mass_density[idx] = density
-        state.mean_thickness[idx] = mean_thickness
-        state.concentration[idx] = concentration
-        state.floe_thickness[idx] = floe
-        density_all = np.concatenate([density, density[parent]])
         if self.needs_stress and n:
             dw_x, dw_y = kern.pair_kernel_gradients(x_all, y_all, l_all, n, offsets, neighbours, self.kind)
             if self.gradient_correction:

@@ -234,3 +234,82 @@ def scatter_step(index, x, y, u, v, work_s11, work_s22, work_s12, state_x, state
         state_s11[k] = work_s11[p]
         state_s22[k] = work_s22[p]
         state_s12[k] = work_s12[p]
+
+
+@njit(cache=True)
+def gather_alive(index, x, y, smoothing_length, mass):
+    """x, y (m), l (m) and m (kg) of the particles ``index``, in that order."""
+    n = index.shape[0]
+    gx = np.empty(n)
+    gy = np.empty(n)
+    gl = np.empty(n)
+    gm = np.empty(n)
+    for p in range(n):
+        k = index[p]
+        gx[p] = x[k]
+        gy[p] = y[k]
+        gl[p] = smoothing_length[k]
+        gm[p] = mass[k]
+    return gx, gy, gl, gm
+
+
+@njit(cache=True)
+def append_ghosts(x, y, smoothing_length, mass, parent, ghost_x, ghost_y, skin_factor):
+    """The real particles followed by their mirror ghosts (at ghost_x, ghost_y, with the
+    parent's l and m): (x_all, y_all, l_all, m_all, search) with search = l_all
+    skin_factor, the neighbour-search length (m)."""
+    n = x.shape[0]
+    total = n + parent.shape[0]
+    x_all = np.empty(total)
+    y_all = np.empty(total)
+    l_all = np.empty(total)
+    m_all = np.empty(total)
+    search = np.empty(total)
+    for p in range(n):
+        x_all[p] = x[p]
+        y_all[p] = y[p]
+        l_all[p] = smoothing_length[p]
+        m_all[p] = mass[p]
+    for g in range(parent.shape[0]):
+        q = parent[g]
+        x_all[n + g] = ghost_x[g]
+        y_all[n + g] = ghost_y[g]
+        l_all[n + g] = smoothing_length[q]
+        m_all[n + g] = mass[q]
+    for p in range(total):
+        search[p] = l_all[p] * skin_factor
+    return x_all, y_all, l_all, m_all, search
+
+
+@njit(cache=True)
+def derived_fields(index, density, parent, ice_density, floe_thickness, state_density, state_mean_thickness,
+                   state_concentration):
+    """From the summation density M (kg/m2) of the particles ``index``: hbar = M / rho_i,
+    the ridging rule h = max(h, hbar) (A <= 1) and A = min(1, hbar / h), written to the
+    state (in place, floe_thickness included); returns (h, hbar, A, M with the ghosts'
+    parent values appended). NaN propagates as in numpy.maximum and numpy.minimum."""
+    n = index.shape[0]
+    floe = np.empty(n)
+    mean_thickness = np.empty(n)
+    concentration = np.empty(n)
+    density_all = np.empty(n + parent.shape[0])
+    for p in range(n):
+        k = index[p]
+        hbar = density[p] / ice_density
+        h = floe_thickness[k]
+        if not h >= hbar:                 # hbar larger, or either NaN (NaN taken)
+            h = hbar if (hbar > h or math.isnan(hbar)) else h
+        a = hbar / h
+        if not a <= 1.0:
+            a = a if math.isnan(a) else 1.0
+        floe[p] = h
+        mean_thickness[p] = hbar
+        concentration[p] = a
+        density_all[p] = density[p]
+        state_density[k] = density[p]
+        state_mean_thickness[k] = hbar
+        state_concentration[k] = a
+        floe_thickness[k] = h
+    for g in range(parent.shape[0]):
+        density_all[n + g] = density[parent[g]]
+    return floe, mean_thickness, concentration, density_all

@@ -181,3 +181,31 @@ def test_coast_limit_and_push_match_numpy_on_a_real_shaped_coast():
     assert not np.array_equal(xk, x)               # some particles started on land
     s_after, _, _ = coast.sample(xk, yk)
     assert np.all(s_after >= 0.5 * margin)
+
+
+def test_coast_ghosts_match_the_array_formulation():
+    """The compiled coast-only ghost pass gives exactly the ghosts of the masked array
+    formulation it replaced (parents in point order, x + 2 s n, I - 2 n n^T)."""
+    from solver.boundaries import Boundaries
+
+    nx, ny, cell = 60, 40, 500.0
+    xc = (np.arange(nx) + 0.5) * cell
+    yc = (np.arange(ny) + 0.5) * cell
+    gx, gy = np.meshgrid(xc, yc)
+    signed = np.minimum(gx - 10_000.0, gy - 5_000.0)      # a cornered coast
+    land = LandRaster(0.0, 0.0, cell, cell, (signed < 0).astype(np.uint8), np.abs(signed))
+    bounds = Boundaries(land=land)
+    rng = np.random.default_rng(21)
+    x = rng.uniform(9e3, 25e3, 300)
+    y = rng.uniform(4e3, 18e3, 300)
+    radius = rng.uniform(3e3, 9e3, 300)
+    parent, ghost_x, ghost_y, reflection = bounds.ghosts(x, y, radius)
+    s, n_x, n_y = bounds.coast.sample(x, y)
+    near = np.flatnonzero((s < radius) & (np.hypot(n_x, n_y) > 0.5))
+    assert 0 < near.size < x.size
+    assert parent.dtype == np.int64 and np.array_equal(parent, near)
+    assert np.array_equal(ghost_x, (x + 2 * s * n_x)[near]) and np.array_equal(ghost_y, (y + 2 * s * n_y)[near])
+    expected = np.column_stack([1 - 2 * n_x * n_x, -2 * n_x * n_y, 1 - 2 * n_y * n_y])[near]
+    assert np.array_equal(reflection, expected)
+    none = bounds.ghosts(x + 1e6, y + 1e6, radius)          # off the raster: no ghosts
+    assert [a.shape for a in none] == [(0,), (0,), (0,), (0, 3)]

@@ -132,3 +132,34 @@ def test_substep_gather_advance_and_scatter_match_numpy():
     for target, source in zip(state, (x, y, u0, v0, w11[:n], w22[:n], w12[:n])):
         assert np.array_equal(target[index], source, equal_nan=True)
     assert np.all(state[0][np.setdiff1d(np.arange(n_state), index)] == 0.0)
+
+
+def test_rebuild_gathers_and_derived_fields_match_numpy():
+    from solver.small_sets import append_ghosts, derived_fields, gather_alive
+
+    rng = np.random.default_rng(14)
+    n_state, n = 25, 18
+    index = rng.permutation(n_state)[:n]
+    x, y, sl, mass = (rng.uniform(1.0, 2.0, n_state) * s for s in (1e4, 1e4, 2e3, 1e9))
+    gx, gy, gl, gm = gather_alive(index, x, y, sl, mass)
+    assert all(np.array_equal(a, b[index]) for a, b in zip((gx, gy, gl, gm), (x, y, sl, mass)))
+    parent = np.array([2, 2, 9], np.int64)
+    ghost_x, ghost_y = rng.uniform(0.0, 1e4, (2, parent.size))
+    x_all, y_all, l_all, m_all, search = append_ghosts(gx, gy, gl, gm, parent, ghost_x, ghost_y, 1.1)
+    assert np.array_equal(x_all, np.concatenate([gx, ghost_x])) and np.array_equal(y_all, np.concatenate([gy, ghost_y]))
+    assert np.array_equal(l_all, np.concatenate([gl, gl[parent]]))
+    assert np.array_equal(m_all, np.concatenate([gm, gm[parent]])) and np.array_equal(search, l_all * 1.1)
+    density = rng.uniform(50.0, 900.0, n)          # hbar from 0.05 to 1 m: some floes ridge, some not
+    density[4] = np.nan                            # NaN propagates as in numpy
+    floe = rng.uniform(0.2, 0.8, n_state)
+    floe[index[7]] = np.nan
+    h_ref = np.maximum(floe[index], density / 900.0)
+    a_ref = np.minimum(1.0, (density / 900.0) / h_ref)
+    state_md, state_mt, state_a = (np.full(n_state, -1.0) for _ in range(3))
+    h, hbar, a, density_all = derived_fields(index, density, parent, 900.0, floe, state_md, state_mt, state_a)
+    for got, want in ((h, h_ref), (hbar, density / 900.0), (a, a_ref),
+                      (density_all, np.concatenate([density, density[parent]])), (floe[index], h_ref),
+                      (state_md[index], density), (state_mt[index], density / 900.0), (state_a[index], a_ref)):
+        assert np.array_equal(got, want, equal_nan=True)
+    assert np.isnan(h[4]) and np.isnan(h[7]) and np.any(a_ref == 1.0) and np.any(a_ref < 1.0)
+    assert np.all(np.delete(state_md, index) == -1.0)   # particles not listed are left alone
