@@ -209,3 +209,34 @@ def test_coast_ghosts_match_the_array_formulation():
     assert np.array_equal(reflection, expected)
     none = bounds.ghosts(x + 1e6, y + 1e6, radius)          # off the raster: no ghosts
     assert [a.shape for a in none] == [(0,), (0,), (0,), (0, 3)]
+
+
+def test_serial_and_parallel_paths_of_a_step_agree_to_rounding():
+    """mEVP against a wall with gradient correction, 49 particles, 30 steps of 300 s, once on
+    the serial kernels (the default below parallel_threshold) and once on the parallel ones
+    (parallel_threshold=0). Only the density summation's order differs (2 (n + 1) eps per
+    sum), so the iterations are the same and the states agree to rounding."""
+    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+    from solver.model import DynamicsModel
+    from solver.params import IceParams
+    from solver.rheology import make_rheology
+
+    runs = []
+    for threshold in (4000, 0):
+        state = lattice_state(7, 7, 2000.0, 0.4, concentration=0.9, x0=1000.0, y0=1000.0)
+        model = DynamicsModel(IceParams(), make_rheology("viscous-plastic"), gradient_correction=True,
+                              walls=(0.0, 0.0, 20000.0, 40000.0), parallel_threshold=threshold)
+        model.initialise(state)
+        rng = np.random.default_rng(1)
+        forcing = uniform_forcing(state.n, u_air=rng.normal(-8.0, 2.0, state.n), v_air=rng.normal(3.0, 2.0, state.n))
+        iterations = [model.step(state, forcing, 300.0).iterations for _ in range(30)]
+        runs.append((state, iterations, model.boundaries.ghosts(state.x, state.y, 3.0 * state.smoothing_length)[0]))
+    (serial, it_serial, ghosts), (parallel, it_parallel, _) = runs
+    assert it_serial == it_parallel and ghosts.size > 0          # the wall's ghosts take part
+    # measured differences are 3e-16 relative (x, y, l, M) and 1e-15 m/s (u, v); the bounds
+    # leave three orders of magnitude for rounding to grow through the nonlinear iterations,
+    # and stay far below the mEVP tolerance (1e-6 m/s)
+    for name in ("x", "y", "smoothing_length", "mass_density", "floe_thickness"):
+        assert np.allclose(getattr(serial, name), getattr(parallel, name), rtol=1e-12, atol=0.0), name
+    for name in ("u", "v"):
+        assert np.allclose(getattr(serial, name), getattr(parallel, name), rtol=0.0, atol=1e-12), name
