@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import UnstableError
-from ..momentum import semi_implicit_velocity
+from ..momentum import free_drift_velocity, semi_implicit_velocity
 from ..serial import serial_twin
 from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradient_weighted
 from ..workspace import Workspace
@@ -114,6 +114,48 @@ def mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, g
             s12[i] -= react * dx * dy
 
 
+@njit(cache=True, parallel=True)
+def stress_speed_bounds(n_real, offsets, neighbours, mdw_x, mdw_y, mass, mass_density, strength,
+                        ghost_parent, ghost_offset, bx, by, dt):
+    """Per-particle bound (m/s) on how far internal stress can move V^{n+1} from free drift.
+
+    With every stress inside |sigma|_2 <= P (the elliptical yield curve with e = 2 keeps
+    the principal stresses within [-3P/4, P/4]; every mEVP iterate is a convex
+    combination of such stresses), seed eq. 13 gives
+        |a_k| <= B_k = sum_j w_kj (P_j / M_j^2 + P_k / M_k^2),
+        w_kj = |grad_k W_kj| max(m_j, m_k)                                  (m/s2)
+    (max(m_j, m_k) in place of m_j makes the weight symmetric, so B_j also bounds the
+    force that particle j's stress puts on all its neighbours together). A mirror ghost
+    g of parent p carries P_p plus its wall reaction M_p max(b_p . d, 0)
+    (``mirror_ghost_stress``). One step of the momentum update (``solver.momentum``)
+    is V' + dt D(V') = r + dt a with D the implicit water drag and Coriolis, a
+    monotone operator (quadratic drag with cos(theta_w) >= 0, Coriolis skew), so
+    |V'(a) - V'(0)| <= dt |a|: the returned dt B_k bounds the velocity difference
+    between the step with stress and the free-drift step."""
+    n_all = mass.shape[0]
+    weight = np.empty(n_all)      # P / M^2 of every particle and ghost (m4 / (kg s2))
+    for i in prange(n_all):
+        if i < n_real:
+            p_equiv = strength[i]
+        else:
+            g_i = i - n_real
+            p = ghost_parent[g_i]
+            push = bx[p] * ghost_offset[g_i, 0] + by[p] * ghost_offset[g_i, 1]
+            p_equiv = strength[p] + mass_density[p] * max(push, 0.0)
+        weight[i] = p_equiv / (mass_density[i] * mass_density[i])
+    bound = np.empty(n_real)
+    for k in prange(n_real):
+        total = 0.0
+        mk = mass[k]
+        wk = weight[k]
+        for p in range(offsets[k], offsets[k + 1]):
+            j = neighbours[p]
+            gradient = math.sqrt(mdw_x[p] * mdw_x[p] + mdw_y[p] * mdw_y[p]) / mass[j]
+            total += gradient * max(mass[j], mk) * (weight[j] + wk)
+        bound[k] = dt * total
+    return bound
+
+
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12,
@@ -122,14 +164,25 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                       ghost_parent, ghost_reflection, ghost_offset,
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
-                      min_iterations, max_iterations, tolerance, history, relaxation, uniform_alpha=False):
+                      min_iterations, max_iterations, tolerance, history, relaxation,
+                      active, inactive, uniform_alpha=False):
     """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms residual m/s).
 
-    history[p] receives the rms velocity increment of iteration p; relaxation[k]
-    receives the last alpha_k (mEVP/EVP) for diagnostics. ``uniform_alpha`` (mEVP
-    only): every particle relaxes with the largest alpha_k of the iteration.
+    history[p] receives the rms velocity increment of iteration p over the iterated
+    particles; relaxation[k] receives the last alpha_k (mEVP/EVP; 1 where not
+    iterated) for diagnostics. ``uniform_alpha`` (mEVP only): every particle relaxes
+    with the largest alpha_k of the iteration.
     ghost_offset (n_ghost, 2), m: x_g - x_parent of each mirror ghost, for the wall
     reaction of ``mirror_ghost_stress`` (zeros: plain reflection).
+
+    Active set: ``active`` lists the real particles that are iterated (int64, ascending),
+    ``inactive`` the others (empty: every particle is iterated; the caller passes an
+    empty list for EVP and explicit). An inactive particle k takes the free-drift
+    velocity of the step (``solver.momentum.free_drift_velocity``, the mEVP fixed point
+    with a_sigma = 0) before the iterations and its stress sigma(V) (alpha = 1) from
+    the field with those velocities; both stay fixed while the active particles
+    iterate, and after the last iteration its stress is re-evaluated as sigma(V) of the
+    final field, so that it is the VP stress of the returned velocities.
 
     Layout: the iterate V^p and q = sigma / M^2 live in kernel-local (n, 2) and (n, 3)
     arrays, so a neighbour's operands share one cache line in the pair sums (the
@@ -138,6 +191,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     """
     n_ghost = ghost_parent.shape[0]
     n_all = u.shape[0]
+    n_active = active.shape[0]
+    n_inactive = inactive.shape[0]
     uv = np.empty((n_all, 2))
     for i in range(n_all):
         uv[i, 0] = u[i]
@@ -162,11 +217,27 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             zeta_factor[k] = stiffness * dt / area_mass
         else:
             zeta_factor[k] = sub_dt / (evp_damping * area_mass)
+    if n_inactive > 0:
+        for i in prange(n_inactive):
+            k = inactive[i]
+            un, vn, _ = free_drift_velocity(u_old[k], v_old[k], bx[k], by[k], u_water[k], v_water[k],
+                                            water_coefficient, floe_thickness[k], coriolis[k],
+                                            cos_turn, sin_turn, dt)
+            uv[k, 0] = un
+            uv[k, 1] = vn
+            relaxation[k] = 1.0
+        _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
+        for i in prange(n_inactive):
+            k = inactive[i]
+            _fixed_stress(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                          strength[k], ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     residual = 0.0
     done = 0
-    for it in range(max_iterations):
+    iterations = max_iterations if n_active > 0 else 0
+    for it in range(iterations):
         # stress from V^p
-        for k in prange(n_real):
+        for i in prange(n_active):
+            k = active[i]
             g = velocity_gradient_weighted(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y,
                                            correction, corrected)
             t11, t22, t12, zeta = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength[k],
@@ -184,9 +255,12 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                 target12[k] = t12
             else:
                 _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density[k], s11, s22, s12, q)
-        if common and n_real > 0:
-            largest = relaxation[:n_real].max()
-            for k in prange(n_real):
+        if common:
+            largest = 1.0
+            for i in range(n_active):
+                largest = max(largest, relaxation[active[i]])
+            for i in prange(n_active):
+                k = active[i]
                 relaxation[k] = largest
                 _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
                               s11, s22, s12, q)
@@ -200,7 +274,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             q[i, 2] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         sq = 0.0
-        for k in prange(n_real):
+        for i in prange(n_active):
+            k = active[i]
             ax, ay = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
             if method == MEVP:
                 beta = relaxation[k]
@@ -226,24 +301,45 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             sq += du * du + dv * dv
             uv[k, 0] = un
             uv[k, 1] = vn
-        for g_i in range(n_ghost):
-            p = ghost_parent[g_i]
-            i = n_real + g_i
-            uu = uv[p, 0]
-            vv = uv[p, 1]
-            uv[i, 0] = ghost_reflection[g_i, 0] * uu + ghost_reflection[g_i, 1] * vv
-            uv[i, 1] = ghost_reflection[g_i, 1] * uu + ghost_reflection[g_i, 2] * vv
-        residual = math.sqrt(sq / max(n_real, 1))
+        _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
+        residual = math.sqrt(sq / max(n_active, 1))
         history[it] = residual
         done = it + 1
         if method == MEVP and done >= min_iterations and residual < tolerance:
             break
         if method == EXPLICIT:
             break
+    if n_inactive > 0:
+        for i in prange(n_inactive):
+            k = inactive[i]
+            _fixed_stress(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                          strength[k], ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     for i in range(n_all):
         u[i] = uv[i, 0]
         v[i] = uv[i, 1]
     return done, residual
+
+
+@njit(cache=True, fastmath=PAIR_SUM_FASTMATH, inline="always")
+def _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection):
+    """V_g = Q V_p for every mirror ghost g of parent p."""
+    for g_i in range(ghost_parent.shape[0]):
+        p = ghost_parent[g_i]
+        i = n_real + g_i
+        uu = uv[p, 0]
+        vv = uv[p, 1]
+        uv[i, 0] = ghost_reflection[g_i, 0] * uu + ghost_reflection[g_i, 1] * vv
+        uv[i, 1] = ghost_reflection[g_i, 1] * uu + ghost_reflection[g_i, 2] * vv
+
+
+@njit(cache=True, fastmath=PAIR_SUM_FASTMATH, inline="always")
+def _fixed_stress(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                  strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q):
+    """sigma_k = sigma(V)_k (no relaxation) and q_k = sigma_k / M_k^2 at particle k."""
+    g = velocity_gradient_weighted(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected)
+    t11, t22, t12, _ = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength, ecc_inv2, delta_min,
+                                              cice_replacement)
+    _relax_stress(k, t11, t22, t12, 1.0, inv_density, s11, s22, s12, q)
 
 
 # one thread (small particle sets): no thread-pool launch per prange loop
@@ -299,6 +395,12 @@ class ViscousPlastic:
         reflection the mirrored stress is even about the wall, its SPH gradient vanishes
         there, and the particles within a smoothing length of it feel less than the
         reaction that holds them against an onshore wind (docs/solver.md, "1-D ridging").
+    active_set_bound: m/s, mEVP only: particles whose bound dt B_k on the velocity change
+        internal stress can cause in this step (``stress_speed_bounds``: their own and
+        their neighbours' strength over the kernel gradients) is at or below it are not
+        iterated: they take the free-drift velocity and the VP stress of the final field,
+        and the residual is judged over the iterated particles (1e-6, the default
+        tolerance; 0 iterates every particle). docs/bench/mevp-active-set.md measures it.
     """
 
     method: str = "mevp"
@@ -314,6 +416,7 @@ class ViscousPlastic:
     check_stability: bool = True
     uniform_alpha: bool = False
     wall_reaction: bool = True
+    active_set_bound: float = 1e-4
 
     name = "viscous-plastic"
     needs_stress = True
@@ -327,6 +430,8 @@ class ViscousPlastic:
         for name in ("max_iterations", "evp_subcycles", "min_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ViscousPlastic.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not self.active_set_bound >= 0:
+            raise ValueError(f"ViscousPlastic.active_set_bound must be >= 0 m/s, got {self.active_set_bound!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
 
@@ -343,12 +448,31 @@ class ViscousPlastic:
             return np.zeros((parent.shape[0], 2))
         return np.ascontiguousarray(np.column_stack([work.x[n:] - work.x[parent], work.y[n:] - work.y[parent]]))
 
-    def solve(self, work: Workspace, dt: float, params, history: np.ndarray | None = None
-              ) -> tuple[int, float, list[str]]:
+    def active_set(self, work: Workspace, dt: float, ghost_offset: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(active, inactive, bound): the real particles mEVP iterates and those it leaves
+        at free drift (int64 indices, ascending), and the per-particle bound dt B_k (m/s,
+        ``stress_speed_bounds``). Every particle is active for EVP, the explicit method
+        and active_set_bound = 0."""
+        n = work.n_real
+        if METHODS[self.method] != MEVP or self.active_set_bound <= 0 or n == 0:
+            return np.arange(n, dtype=np.int64), np.zeros(0, np.int64), np.full(n, np.inf)
+        if ghost_offset is None:
+            ghost_offset = self._ghost_offset(work)
+        bound = stress_speed_bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
+                                    work.mass_density, work.strength, work.ghost_parent, ghost_offset,
+                                    work.bx, work.by, float(dt))
+        quiet = bound <= self.active_set_bound
+        return np.flatnonzero(~quiet).astype(np.int64), np.flatnonzero(quiet).astype(np.int64), bound
+
+    def solve(self, work: Workspace, dt: float, params, history: np.ndarray | None = None,
+              stats: dict | None = None) -> tuple[int, float, list[str]]:
         """Advance velocity and stress of the real particles in place.
 
-        Returns (iterations, rms residual in m/s, warnings). Raises UnstableError for
-        the explicit method above its stability limit."""
+        Returns (iterations, rms residual in m/s over the iterated particles, warnings).
+        ``stats``, when given, receives "active" and "inactive" (particle counts) and
+        "largest_inactive_bound" (m/s, the largest dt B_k left at free drift; 0 when
+        none). Raises UnstableError for the explicit method above its stability limit."""
         warnings: list[str] = []
         code = METHODS[self.method]
         if code == EXPLICIT:
@@ -366,6 +490,12 @@ class ViscousPlastic:
         if history is None or history.shape[0] < iterations:
             history = np.zeros(iterations)
         relaxation = np.empty(work.n_real)
+        ghost_offset = self._ghost_offset(work)
+        active, inactive, bound = self.active_set(work, dt, ghost_offset)
+        if stats is not None:
+            stats["active"] = int(active.size)
+            stats["inactive"] = int(inactive.size)
+            stats["largest_inactive_bound"] = float(bound[inactive].max()) if inactive.size else 0.0
         kernel = pseudo_iterations if numba.get_num_threads() > 1 else pseudo_iterations_serial
         done, residual = kernel(
             code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
@@ -373,11 +503,12 @@ class ViscousPlastic:
             work.s11, work.s22, work.s12,
             work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
             work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
-            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, self._ghost_offset(work),
+            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
             params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
             self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, self.tolerance, history, relaxation, bool(self.uniform_alpha))
-        if code == MEVP and residual >= self.tolerance:
+            int(self.min_iterations), iterations, self.tolerance, history, relaxation, active, inactive,
+            bool(self.uniform_alpha))
+        if code == MEVP and active.size and residual >= self.tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
                             f"above tolerance {self.tolerance:g} m/s")
         if not np.isfinite(residual):
