@@ -76,7 +76,7 @@ def test_bound_holds_for_the_converged_stress():
     assert (speed <= bound).all(), float(np.max(speed / bound))
     # and it separates the two kinds of ice: loose ice with no compact ice and no wall ghost
     # among its neighbours (a wall carries the reaction to the wind, so loose ice at a wall
-    # is bounded by that) lies far below the compact ice (measured 1.6e-6 against 0.8 m/s)
+    # is bounded by that) lies far below the compact ice (measured 2.3e-6 against 0.73 m/s)
     compact = work.concentration > 0.9
     quiet = np.array([not compact[k] and (work.neighbours[work.offsets[k]:work.offsets[k + 1]] < n).all()
                       and not compact[work.neighbours[work.offsets[k]:work.offsets[k + 1]]].any() for k in range(n)])
