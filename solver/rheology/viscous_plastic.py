@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import UnstableError
-from ..momentum import free_drift_velocity, semi_implicit_velocity
+from ..momentum import FREE_DRIFT_FASTMATH, free_drift_velocity, semi_implicit_velocity
 from ..serial import serial_twin
 from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradient_weighted
 from ..workspace import Workspace
@@ -165,7 +165,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
                       min_iterations, max_iterations, tolerance, history, relaxation,
-                      active, inactive, uniform_alpha=False):
+                      inactive, uniform_alpha=False):
     """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms residual m/s).
 
     history[p] receives the rms velocity increment of iteration p over the iterated
@@ -175,9 +175,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     ghost_offset (n_ghost, 2), m: x_g - x_parent of each mirror ghost, for the wall
     reaction of ``mirror_ghost_stress`` (zeros: plain reflection).
 
-    Active set: ``active`` lists the real particles that are iterated (int64, ascending),
-    ``inactive`` the others (empty: every particle is iterated; the caller passes an
-    empty list for EVP and explicit). An inactive particle k takes the free-drift
+    Active set: ``inactive`` lists the real particles that are not iterated (int64;
+    empty: every particle is iterated, as the caller passes for EVP and explicit). An inactive particle k takes the free-drift
     velocity of the step (``solver.momentum.free_drift_velocity``, the mEVP fixed point
     with a_sigma = 0) before the iterations and its stress sigma(V) (alpha = 1) from
     the field with those velocities; both stay fixed while the active particles
@@ -191,8 +190,13 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     """
     n_ghost = ghost_parent.shape[0]
     n_all = u.shape[0]
-    n_active = active.shape[0]
     n_inactive = inactive.shape[0]
+    n_active = n_real - n_inactive
+    # a mask, not a loop over ``active``: the gather through an index list costs 7-12 % of a
+    # Wendland iteration when every particle is iterated (docs/bench/mevp-active-set.md)
+    frozen = np.zeros(n_real, np.bool_)
+    for i in range(n_inactive):
+        frozen[inactive[i]] = True
     uv = np.empty((n_all, 2))
     for i in range(n_all):
         uv[i, 0] = u[i]
@@ -218,26 +222,19 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
         else:
             zeta_factor[k] = sub_dt / (evp_damping * area_mass)
     if n_inactive > 0:
-        for i in prange(n_inactive):
-            k = inactive[i]
-            un, vn, _ = free_drift_velocity(u_old[k], v_old[k], bx[k], by[k], u_water[k], v_water[k],
-                                            water_coefficient, floe_thickness[k], coriolis[k],
-                                            cos_turn, sin_turn, dt)
-            uv[k, 0] = un
-            uv[k, 1] = vn
-            relaxation[k] = 1.0
+        _free_drift_start(inactive, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
+                          coriolis, cos_turn, sin_turn, dt, relaxation)
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
-        for i in prange(n_inactive):
-            k = inactive[i]
-            _fixed_stress(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y, correction, corrected,
-                          strength[k], ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                        strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     residual = 0.0
     done = 0
     iterations = max_iterations if n_active > 0 else 0
     for it in range(iterations):
         # stress from V^p
-        for i in prange(n_active):
-            k = active[i]
+        for k in prange(n_real):
+            if frozen[k]:
+                continue
             g = velocity_gradient_weighted(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y,
                                            correction, corrected)
             t11, t22, t12, zeta = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength[k],
@@ -257,10 +254,12 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                 _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density[k], s11, s22, s12, q)
         if common:
             largest = 1.0
-            for i in range(n_active):
-                largest = max(largest, relaxation[active[i]])
-            for i in prange(n_active):
-                k = active[i]
+            for k in range(n_real):
+                if not frozen[k]:
+                    largest = max(largest, relaxation[k])
+            for k in prange(n_real):
+                if frozen[k]:
+                    continue
                 relaxation[k] = largest
                 _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
                               s11, s22, s12, q)
@@ -274,8 +273,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             q[i, 2] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         sq = 0.0
-        for i in prange(n_active):
-            k = active[i]
+        for k in prange(n_real):
+            if frozen[k]:
+                continue
             ax, ay = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
             if method == MEVP:
                 beta = relaxation[k]
@@ -310,10 +310,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
         if method == EXPLICIT:
             break
     if n_inactive > 0:
-        for i in prange(n_inactive):
-            k = inactive[i]
-            _fixed_stress(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y, correction, corrected,
-                          strength[k], ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                        strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     for i in range(n_all):
         u[i] = uv[i, 0]
         v[i] = uv[i, 1]
@@ -332,14 +330,33 @@ def _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection):
         uv[i, 1] = ghost_reflection[g_i, 1] * uu + ghost_reflection[g_i, 2] * vv
 
 
-@njit(cache=True, fastmath=PAIR_SUM_FASTMATH, inline="always")
-def _fixed_stress(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
-                  strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q):
-    """sigma_k = sigma(V)_k (no relaxation) and q_k = sigma_k / M_k^2 at particle k."""
-    g = velocity_gradient_weighted(k, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected)
-    t11, t22, t12, _ = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength, ecc_inv2, delta_min,
-                                              cice_replacement)
-    _relax_stress(k, t11, t22, t12, 1.0, inv_density, s11, s22, s12, q)
+@njit(cache=True, fastmath=FREE_DRIFT_FASTMATH)
+def _free_drift_start(index, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
+                      coriolis, cos_turn, sin_turn, dt, relaxation):
+    """V_k = the free-drift step from V^n (``solver.momentum.free_drift_velocity``) for k in
+    ``index``, relaxation[k] = 1. One pass per step over the particles not iterated, on one
+    thread and outside ``pseudo_iterations`` so that its pair loops compile as without it."""
+    for i in range(index.shape[0]):
+        k = index[i]
+        un, vn, _ = free_drift_velocity(u_old[k], v_old[k], bx[k], by[k], u_water[k], v_water[k],
+                                        water_coefficient, floe_thickness[k], coriolis[k], cos_turn, sin_turn, dt)
+        uv[k, 0] = un
+        uv[k, 1] = vn
+        relaxation[k] = 1.0
+
+
+@njit(cache=True, fastmath=PAIR_SUM_FASTMATH)
+def _fixed_stresses(index, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
+                    strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q):
+    """sigma_k = sigma(V)_k (no relaxation) and q_k = sigma_k / M_k^2 for k in ``index``
+    (one thread, twice per step; see ``_free_drift_start``)."""
+    for i in range(index.shape[0]):
+        k = index[i]
+        g = velocity_gradient_weighted(k, uv, inv_density[k], offsets, neighbours, mdw_x, mdw_y,
+                                       correction, corrected)
+        t11, t22, t12, _ = viscous_plastic_stress(g[0], g[1], g[2], g[3], strength[k], ecc_inv2, delta_min,
+                                                  cice_replacement)
+        _relax_stress(k, t11, t22, t12, 1.0, inv_density[k], s11, s22, s12, q)
 
 
 # one thread (small particle sets): no thread-pool launch per prange loop
@@ -506,7 +523,7 @@ class ViscousPlastic:
             work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
             params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
             self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, self.tolerance, history, relaxation, active, inactive,
+            int(self.min_iterations), iterations, self.tolerance, history, relaxation, inactive,
             bool(self.uniform_alpha))
         if code == MEVP and active.size and residual >= self.tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
