@@ -116,33 +116,36 @@ def mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, g
 
 @njit(cache=True, parallel=True)
 def stress_speed_bounds(n_real, offsets, neighbours, mdw_x, mdw_y, mass, mass_density, strength,
-                        ghost_parent, ghost_offset, bx, by, dt):
+                        ghost_parent, ghost_offset, bx, by, ecc_inv2, dt):
     """Per-particle bound (m/s) on how far internal stress can move V^{n+1} from free drift.
 
-    With every stress inside |sigma|_2 <= P (the elliptical yield curve with e = 2 keeps
-    the principal stresses within [-3P/4, P/4]; every mEVP iterate is a convex
-    combination of such stresses), seed eq. 13 gives
-        |a_k| <= B_k = sum_j w_kj (P_j / M_j^2 + P_k / M_k^2),
+    Every VP stress lies on or inside the yield ellipse
+    ((sigma_1 + sigma_2) / P + 1)^2 + e^2 ((sigma_1 - sigma_2) / P)^2 <= 1, whose largest
+    principal magnitude is c_e P, c_e = (1 + sqrt(1 + e^-2)) / 2 (1.059 for e = 2, the
+    factor of the 1-D ridging case); every mEVP iterate is a convex combination of such
+    stresses. So |sigma|_2 <= c_e P, and seed eq. 13 gives
+        |a_k| <= B_k = sum_j w_kj (S_j / M_j^2 + S_k / M_k^2),   S = c_e P,
         w_kj = |grad_k W_kj| max(m_j, m_k)                                  (m/s2)
     (max(m_j, m_k) in place of m_j makes the weight symmetric, so B_j also bounds the
     force that particle j's stress puts on all its neighbours together). A mirror ghost
-    g of parent p carries P_p plus its wall reaction M_p max(b_p . d, 0)
-    (``mirror_ghost_stress``). One step of the momentum update (``solver.momentum``)
-    is V' + dt D(V') = r + dt a with D the implicit water drag and Coriolis, a
-    monotone operator (quadratic drag with cos(theta_w) >= 0, Coriolis skew), so
+    g of parent p has S_g = c_e P_p + M_p max(b_p . d, 0), its wall reaction included
+    (``mirror_ghost_stress``). One step of the momentum update (``solver.momentum``) is
+    V' + dt D(V') = r + dt a with D the implicit water drag and Coriolis, a monotone
+    operator (quadratic drag with cos(theta_w) >= 0, Coriolis skew), so
     |V'(a) - V'(0)| <= dt |a|: the returned dt B_k bounds the velocity difference
-    between the step with stress and the free-drift step."""
+    between the step with stress and the free-drift step. ecc_inv2 = e^-2."""
     n_all = mass.shape[0]
-    weight = np.empty(n_all)      # P / M^2 of every particle and ghost (m4 / (kg s2))
+    yield_factor = 0.5 * (1.0 + math.sqrt(1.0 + ecc_inv2))
+    weight = np.empty(n_all)      # S / M^2 of every particle and ghost (m4 / (kg s2))
     for i in prange(n_all):
         if i < n_real:
-            p_equiv = strength[i]
+            largest = yield_factor * strength[i]
         else:
             g_i = i - n_real
             p = ghost_parent[g_i]
             push = bx[p] * ghost_offset[g_i, 0] + by[p] * ghost_offset[g_i, 1]
-            p_equiv = strength[p] + mass_density[p] * max(push, 0.0)
-        weight[i] = p_equiv / (mass_density[i] * mass_density[i])
+            largest = yield_factor * strength[p] + mass_density[p] * max(push, 0.0)
+        weight[i] = largest / (mass_density[i] * mass_density[i])
     bound = np.empty(n_real)
     for k in prange(n_real):
         total = 0.0
@@ -465,7 +468,7 @@ class ViscousPlastic:
             return np.zeros((parent.shape[0], 2))
         return np.ascontiguousarray(np.column_stack([work.x[n:] - work.x[parent], work.y[n:] - work.y[parent]]))
 
-    def active_set(self, work: Workspace, dt: float, ghost_offset: np.ndarray | None = None
+    def active_set(self, work: Workspace, dt: float, params, ghost_offset: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(active, inactive, bound): the real particles mEVP iterates and those it leaves
         at free drift (int64 indices, ascending), and the per-particle bound dt B_k (m/s,
@@ -476,9 +479,10 @@ class ViscousPlastic:
             return np.arange(n, dtype=np.int64), np.zeros(0, np.int64), np.full(n, np.inf)
         if ghost_offset is None:
             ghost_offset = self._ghost_offset(work)
+        ecc_inv2 = params.ellipse_ratio ** -2
         bound = stress_speed_bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
                                     work.mass_density, work.strength, work.ghost_parent, ghost_offset,
-                                    work.bx, work.by, float(dt))
+                                    work.bx, work.by, ecc_inv2, float(dt))
         quiet = bound <= self.active_set_bound
         return np.flatnonzero(~quiet).astype(np.int64), np.flatnonzero(quiet).astype(np.int64), bound
 
@@ -508,7 +512,7 @@ class ViscousPlastic:
             history = np.zeros(iterations)
         relaxation = np.empty(work.n_real)
         ghost_offset = self._ghost_offset(work)
-        active, inactive, bound = self.active_set(work, dt, ghost_offset)
+        active, inactive, bound = self.active_set(work, dt, params, ghost_offset)
         if stats is not None:
             stats["active"] = int(active.size)
             stats["inactive"] = int(inactive.size)

@@ -66,7 +66,7 @@ def test_bound_holds_for_the_converged_stress():
     the bound is what makes leaving a particle at free drift safe."""
     model, rheology, work = _workspace(0.0, tolerance=1e-9, max_iterations=3000)
     full = dataclasses.replace(rheology, active_set_bound=1e-4)
-    _, _, bound = full.active_set(work, DT)
+    _, _, bound = full.active_set(work, DT, model.params)
     rheology.solve(work, DT, model.params)
     n = work.n_real
     inv_sq = 1.0 / work.mass_density ** 2
@@ -85,7 +85,7 @@ def test_bound_holds_for_the_converged_stress():
 
 def test_inactive_particles_are_free_drift_with_consistent_stress():
     model, rheology, work = _workspace(1e-4, max_iterations=3000)
-    active, inactive, bound = rheology.active_set(work, DT)
+    active, inactive, bound = rheology.active_set(work, DT, model.params)
     assert 0 < inactive.size < work.n_real
     assert (bound[inactive] <= 1e-4).all() and (bound[active] > 1e-4).all()
     n = work.n_real
@@ -137,7 +137,7 @@ def test_active_set_close_to_full_solve():
 
 def test_all_strong_is_bit_identical_to_no_active_set():
     model, rheology, work = _workspace(1e-4, thin=False, tolerance=1e-30, max_iterations=40)
-    active, inactive, _ = rheology.active_set(work, DT)
+    active, inactive, _ = rheology.active_set(work, DT, model.params)
     assert inactive.size == 0
     plain = _copy(work)
     rheology.solve(work, DT, model.params)
@@ -159,18 +159,24 @@ def test_bound_direct_sum():
     model, rheology, work = _workspace(1e-4)
     n = work.n_real
     offset = rheology._ghost_offset(work)
+    e = model.params.ellipse_ratio
     bound = stress_speed_bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
-                                work.mass_density, work.strength, work.ghost_parent, offset, work.bx, work.by, DT)
-    strength = np.concatenate([work.strength, work.strength[work.ghost_parent] + work.mass_density[work.ghost_parent]
-                               * np.maximum(work.bx[work.ghost_parent] * offset[:, 0]
-                                            + work.by[work.ghost_parent] * offset[:, 1], 0.0)])
+                                work.mass_density, work.strength, work.ghost_parent, offset, work.bx, work.by,
+                                e ** -2, DT)
+    # the largest principal stress on the ellipse, written out: max over the curve of
+    # |sigma_1| / P with (s + 1)^2 + e^2 d^2 = 1, sigma_1 = P (s + d) / 2
+    t = np.linspace(0.0, 2.0 * np.pi, 200001)
+    c_e = np.max(np.abs(-1.0 + np.cos(t) + np.sin(t) / e)) / 2.0
+    parent = work.ghost_parent
+    reaction = work.mass_density[parent] * np.maximum(work.bx[parent] * offset[:, 0] + work.by[parent] * offset[:, 1], 0.0)
+    strength = np.concatenate([c_e * work.strength, c_e * work.strength[parent] + reaction])
     weight = strength / work.mass_density ** 2
     for k in (0, n // 2, n - 1):
         j = work.neighbours[work.offsets[k]:work.offsets[k + 1]]
         grad = np.hypot(work.dw_x[work.offsets[k]:work.offsets[k + 1]], work.dw_y[work.offsets[k]:work.offsets[k + 1]])
         expected = DT * np.sum(grad * np.maximum(work.mass[j], work.mass[k]) * (weight[j] + weight[k]))
-        # m_j |grad W| / m_j against |grad W|: rounding
-        assert bound[k] == pytest.approx(expected, rel=1e-12)
+        # c_e from 2e5 samples of the curve (relative error ~1e-10) and m_j |grad W| / m_j: 1e-9
+        assert bound[k] == pytest.approx(expected, rel=1e-9)
 
 
 def test_negative_bound_refused():
