@@ -186,3 +186,76 @@ def mevp_profile(quick: bool) -> dict:
     for kernel in ("gaussian", "wendland"):
         out[kernel] = kernel_profile(kernel, iterations, repeats)
     return out
+
+
+BOHAI_SCENE = "samples/bohai_storm/scene.toml"
+
+
+def _bohai_window(steps: int, bound: float, scene, inputs) -> dict:
+    """``steps`` dynamics steps of the Bohai storm scene with mEVP active_set_bound = ``bound``
+    (m/s), the first (compilation) not timed: CPU per step, mEVP CPU, iterations and
+    active fraction per step, and the final state."""
+    import dataclasses
+
+    from forecast.pipeline import seed
+    from forecast.simulation import build_model
+    from solver.rheology.viscous_plastic import ViscousPlastic
+
+    state, _ = seed(scene, inputs)
+    model = build_model(scene, inputs, state)
+    model.dynamics.rheology = dataclasses.replace(model.dynamics.rheology, active_set_bound=bound)
+    log = []
+    solve = ViscousPlastic.solve
+
+    def logged(self, work, dt, params, history=None, stats=None):
+        counts = {}
+        c0 = time.process_time()
+        result = solve(self, work, dt, params, history, counts)
+        log.append((time.process_time() - c0, result[0], counts["active"] / max(work.n_real, 1)))
+        return result
+
+    dt = scene.numerics.dt_dynamics
+    ViscousPlastic.solve = logged
+    try:
+        model.step(0, dt)
+        log.clear()
+        c0 = time.process_time()
+        for iteration in range(1, steps):
+            model.step(iteration, dt)
+        cpu = time.process_time() - c0
+    finally:
+        ViscousPlastic.solve = solve
+    per_step = np.array(log)
+    return {"state": state, "cpu_s_per_step": round(cpu / (steps - 1), 3),
+            "mevp_cpu_s_per_step": round(float(per_step[:, 0].mean()), 3),
+            "iterations_per_step": round(float(per_step[:, 1].mean()), 1),
+            "iterations_max": int(per_step[:, 1].max()),
+            "active_fraction": round(float(per_step[:, 2].mean()), 3), "load_average": _load()}
+
+
+@benchmark("mevp-active-set")
+def mevp_active_set(quick: bool) -> dict:
+    """The mEVP active set on the Bohai storm scene (54,701 particles at 1 km, dt 60 s):
+    a window of 16 steps (4 quick) with every particle iterated and with the default
+    active_set_bound, and the velocity and end-point differences between the two."""
+    from pathlib import Path
+
+    from forecast.pipeline import ingest
+    from forecast.scene import load_scene
+    from solver.rheology.viscous_plastic import ViscousPlastic
+
+    steps = 4 if quick else 16
+    root = Path(__file__).resolve().parents[2]
+    scene = load_scene(root / BOHAI_SCENE, ["duration_hours=1"])
+    inputs = ingest(scene)
+    default = ViscousPlastic().active_set_bound
+    runs = {bound: _bohai_window(steps, bound, scene, inputs) for bound in (0.0, default)}
+    full, with_set = runs[0.0].pop("state"), runs[default].pop("state")
+    alive = full.alive & with_set.alive
+    velocity = np.hypot(with_set.u - full.u, with_set.v - full.v)[alive]
+    position = np.hypot(with_set.x - full.x, with_set.y - full.y)[alive]
+    return {"steps_timed": steps - 1, "every_particle": runs[0.0], f"active_set_{default:g}_m_s": runs[default],
+            "velocity_difference_max_m_s": float(velocity.max()),
+            "velocity_difference_rms_m_s": float(np.sqrt(np.mean(velocity ** 2))),
+            "end_point_difference_max_m": float(position.max()),
+            "end_point_difference_rms_m": float(np.sqrt(np.mean(position ** 2)))}

@@ -182,3 +182,25 @@ def test_bound_direct_sum():
 def test_negative_bound_refused():
     with pytest.raises(ValueError, match="active_set_bound"):
         make_rheology("viscous-plastic", active_set_bound=-1.0)
+
+
+def test_serial_twin_agrees_with_the_parallel_kernel():
+    """Small sets run the one-thread compilation (solver.serial.serial_twin): the same
+    arithmetic per particle, so with a fixed iteration count the fields agree to rounding
+    (the parallel residual sums in another order; the fields do not depend on it)."""
+    import numba
+
+    model, rheology, work = _workspace(1e-4, tolerance=1e-30, max_iterations=30, min_iterations=30)
+    serial = _copy(work)
+    threads = numba.get_num_threads()
+    rheology.solve(work, DT, model.params)
+    numba.set_num_threads(1)
+    try:
+        rheology.solve(serial, DT, model.params)
+    finally:
+        numba.set_num_threads(threads)
+    n = work.n_real
+    for name in ("u", "v", "s11", "s22", "s12"):
+        a, b = getattr(work, name)[:n], getattr(serial, name)[:n]
+        # same operations in the same order per particle: equal up to a few ulps of the field's scale
+        assert np.allclose(a, b, rtol=0, atol=1e-13 * np.abs(a).max()), name
