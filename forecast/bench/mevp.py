@@ -191,9 +191,9 @@ def mevp_profile(quick: bool) -> dict:
 BOHAI_SCENE = "samples/bohai_storm/scene.toml"
 
 
-def _bohai_window(steps: int, bound: float, scene, inputs) -> dict:
+def _bohai_window(steps: int, bound: float | None, scene, inputs) -> dict:
     """``steps`` dynamics steps of the Bohai storm scene with mEVP active_set_bound = ``bound``
-    (m/s), the first (compilation) not timed: CPU per step, mEVP CPU, iterations and
+    (m/s; None: the tolerance), the first (compilation) not timed: CPU per step, mEVP CPU, iterations and
     active fraction per step, and the final state."""
     import dataclasses
 
@@ -236,26 +236,32 @@ def _bohai_window(steps: int, bound: float, scene, inputs) -> dict:
 @benchmark("mevp-active-set")
 def mevp_active_set(quick: bool) -> dict:
     """The mEVP active set on the Bohai storm scene (54,701 particles at 1 km, dt 60 s):
-    a window of 16 steps (4 quick) with every particle iterated and with the default
-    active_set_bound, and the velocity and end-point differences between the two."""
+    a window of 16 steps (4 quick) with every particle iterated, with the default
+    active_set_bound (the tolerance, 1e-6 m/s) and with 1e-4 m/s, and the velocity and
+    end-point differences of the two against the first."""
     from pathlib import Path
 
     from forecast.pipeline import ingest
     from forecast.scene import load_scene
-    from solver.rheology.viscous_plastic import ViscousPlastic
 
     steps = 4 if quick else 16
     root = Path(__file__).resolve().parents[2]
     scene = load_scene(root / BOHAI_SCENE, ["duration_hours=1"])
     inputs = ingest(scene)
-    default = ViscousPlastic().active_set_bound
-    runs = {bound: _bohai_window(steps, bound, scene, inputs) for bound in (0.0, default)}
-    full, with_set = runs[0.0].pop("state"), runs[default].pop("state")
-    alive = full.alive & with_set.alive
-    velocity = np.hypot(with_set.u - full.u, with_set.v - full.v)[alive]
-    position = np.hypot(with_set.x - full.x, with_set.y - full.y)[alive]
-    return {"steps_timed": steps - 1, "every_particle": runs[0.0], f"active_set_{default:g}_m_s": runs[default],
-            "velocity_difference_max_m_s": float(velocity.max()),
-            "velocity_difference_rms_m_s": float(np.sqrt(np.mean(velocity ** 2))),
-            "end_point_difference_max_m": float(position.max()),
-            "end_point_difference_rms_m": float(np.sqrt(np.mean(position ** 2)))}
+    out = {"steps_timed": steps - 1}
+    full = None
+    for label, bound in (("every_particle", 0.0), ("default", None), ("bound_1e-4_m_s", 1e-4)):
+        run = _bohai_window(steps, bound, scene, inputs)
+        state = run.pop("state")
+        if full is None:
+            full = state
+        else:
+            alive = full.alive & state.alive
+            velocity = np.hypot(state.u - full.u, state.v - full.v)[alive]
+            position = np.hypot(state.x - full.x, state.y - full.y)[alive]
+            run.update(velocity_difference_max_m_s=float(velocity.max()),
+                       velocity_difference_rms_m_s=float(np.sqrt(np.mean(velocity ** 2))),
+                       end_point_difference_max_m=float(position.max()),
+                       end_point_difference_rms_m=float(np.sqrt(np.mean(position ** 2))))
+        out[label] = run
+    return out

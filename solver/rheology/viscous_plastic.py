@@ -419,8 +419,11 @@ class ViscousPlastic:
         internal stress can cause in this step (``stress_speed_bounds``: their own and
         their neighbours' strength over the kernel gradients) is at or below it are not
         iterated: they take the free-drift velocity and the VP stress of the final field,
-        and the residual is judged over the iterated particles (1e-6, the default
-        tolerance; 0 iterates every particle). docs/bench/mevp-active-set.md measures it.
+        and the residual is judged over the iterated particles. None (the default): the
+        tolerance, so a particle left out is at free drift within what the solve is
+        converged to; 0 iterates every particle. 1e-4 m/s, below the velocity error the
+        default tolerance leaves (rms 1.4e-4 m/s on the Bohai storm), leaves out a quarter
+        of the Bohai particles instead of 4 % (docs/bench/mevp-active-set.md).
     """
 
     method: str = "mevp"
@@ -436,7 +439,7 @@ class ViscousPlastic:
     check_stability: bool = True
     uniform_alpha: bool = False
     wall_reaction: bool = True
-    active_set_bound: float = 1e-4
+    active_set_bound: float | None = None
 
     name = "viscous-plastic"
     needs_stress = True
@@ -450,7 +453,7 @@ class ViscousPlastic:
         for name in ("max_iterations", "evp_subcycles", "min_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ViscousPlastic.{name} must be >= 1, got {getattr(self, name)!r}")
-        if not self.active_set_bound >= 0:
+        if self.active_set_bound is not None and not self.active_set_bound >= 0:
             raise ValueError(f"ViscousPlastic.active_set_bound must be >= 0 m/s, got {self.active_set_bound!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
@@ -475,7 +478,8 @@ class ViscousPlastic:
         ``stress_speed_bounds``). Every particle is active for EVP, the explicit method
         and active_set_bound = 0."""
         n = work.n_real
-        if METHODS[self.method] != MEVP or self.active_set_bound <= 0 or n == 0:
+        threshold = self.tolerance if self.active_set_bound is None else float(self.active_set_bound)
+        if METHODS[self.method] != MEVP or threshold <= 0 or n == 0:
             return np.arange(n, dtype=np.int64), np.zeros(0, np.int64), np.full(n, np.inf)
         if ghost_offset is None:
             ghost_offset = self._ghost_offset(work)
@@ -483,7 +487,7 @@ class ViscousPlastic:
         bound = stress_speed_bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
                                     work.mass_density, work.strength, work.ghost_parent, ghost_offset,
                                     work.bx, work.by, ecc_inv2, float(dt))
-        quiet = bound <= self.active_set_bound
+        quiet = bound <= threshold
         return np.flatnonzero(~quiet).astype(np.int64), np.flatnonzero(quiet).astype(np.int64), bound
 
     def solve(self, work: Workspace, dt: float, params, history: np.ndarray | None = None,

@@ -204,3 +204,12 @@ def test_serial_twin_agrees_with_the_parallel_kernel():
         a, b = getattr(work, name)[:n], getattr(serial, name)[:n]
         # same operations in the same order per particle: equal up to a few ulps of the field's scale
         assert np.allclose(a, b, rtol=0, atol=1e-13 * np.abs(a).max()), name
+
+
+def test_default_bound_is_the_tolerance():
+    model, rheology, work = _workspace(1e-4)
+    for tolerance in (1e-6, 1e-5):
+        default = make_rheology("viscous-plastic", tolerance=tolerance)
+        assert default.active_set_bound is None
+        active, inactive, bound = default.active_set(work, DT, model.params)
+        assert inactive.size and (bound[inactive] <= tolerance).all() and (bound[active] > tolerance).all()
