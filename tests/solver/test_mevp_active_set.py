@@ -208,7 +208,7 @@ def test_serial_twin_agrees_with_the_parallel_kernel():
 
 def test_default_bound_is_the_tolerance():
     model, rheology, work = _workspace(1e-4)
-    for tolerance in (1e-5, 1e-4):    # the loose ice here is bounded by 1.6e-6 to 6e-2 m/s
+    for tolerance in (1e-5, 1e-4):    # loose-ice bounds here: 1.3e-6 m/s and up
         default = make_rheology("viscous-plastic", tolerance=tolerance)
         assert default.active_set_bound is None
         active, inactive, bound = default.active_set(work, DT, model.params)
