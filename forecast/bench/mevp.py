@@ -186,3 +186,82 @@ def mevp_profile(quick: bool) -> dict:
     for kernel in ("gaussian", "wendland"):
         out[kernel] = kernel_profile(kernel, iterations, repeats)
     return out
+
+
+BOHAI_SCENE = "samples/bohai_storm/scene.toml"
+
+
+def _bohai_window(steps: int, bound: float | None, scene, inputs) -> dict:
+    """``steps`` dynamics steps of the Bohai storm scene with mEVP active_set_bound = ``bound``
+    (m/s; None: the tolerance), the first (compilation) not timed: CPU per step, mEVP CPU, iterations and
+    active fraction per step, and the final state."""
+    import dataclasses
+
+    from forecast.pipeline import seed
+    from forecast.simulation import build_model
+    from solver.rheology.viscous_plastic import ViscousPlastic
+
+    state, _ = seed(scene, inputs)
+    model = build_model(scene, inputs, state)
+    model.dynamics.rheology = dataclasses.replace(model.dynamics.rheology, active_set_bound=bound)
+    log = []
+    solve = ViscousPlastic.solve
+
+    def logged(self, work, dt, params, history=None, stats=None):
+        counts = {}
+        c0 = time.process_time()
+        result = solve(self, work, dt, params, history, counts)
+        log.append((time.process_time() - c0, result[0], counts["active"] / max(work.n_real, 1)))
+        return result
+
+    dt = scene.numerics.dt_dynamics
+    ViscousPlastic.solve = logged
+    try:
+        model.step(0, dt)
+        log.clear()
+        c0 = time.process_time()
+        for iteration in range(1, steps):
+            model.step(iteration, dt)
+        cpu = time.process_time() - c0
+    finally:
+        ViscousPlastic.solve = solve
+    per_step = np.array(log)
+    return {"state": state, "cpu_s_per_step": round(cpu / (steps - 1), 3),
+            "mevp_cpu_s_per_step": round(float(per_step[:, 0].mean()), 3),
+            "iterations_per_step": round(float(per_step[:, 1].mean()), 1),
+            "iterations_max": int(per_step[:, 1].max()),
+            "active_fraction": round(float(per_step[:, 2].mean()), 3), "load_average": _load()}
+
+
+@benchmark("mevp-active-set")
+def mevp_active_set(quick: bool) -> dict:
+    """The mEVP active set on the Bohai storm scene (54,701 particles at 1 km, dt 60 s):
+    a window of 16 steps (4 quick) with every particle iterated, with the default
+    active_set_bound (the tolerance, 1e-6 m/s) and with 1e-4 m/s, and the velocity and
+    end-point differences of the two against the first."""
+    from pathlib import Path
+
+    from forecast.pipeline import ingest
+    from forecast.scene import load_scene
+
+    steps = 4 if quick else 16
+    root = Path(__file__).resolve().parents[2]
+    scene = load_scene(root / BOHAI_SCENE, ["duration_hours=1"])
+    inputs = ingest(scene)
+    out = {"steps_timed": steps - 1}
+    full = None
+    for label, bound in (("every_particle", 0.0), ("default", None), ("bound_1e-4_m_s", 1e-4)):
+        run = _bohai_window(steps, bound, scene, inputs)
+        state = run.pop("state")
+        if full is None:
+            full = state
+        else:
+            alive = full.alive & state.alive
+            velocity = np.hypot(state.u - full.u, state.v - full.v)[alive]
+            position = np.hypot(state.x - full.x, state.y - full.y)[alive]
+            run.update(velocity_difference_max_m_s=float(velocity.max()),
+                       velocity_difference_rms_m_s=float(np.sqrt(np.mean(velocity ** 2))),
+                       end_point_difference_max_m=float(position.max()),
+                       end_point_difference_rms_m=float(np.sqrt(np.mean(position ** 2))))
+        out[label] = run
+    return out
