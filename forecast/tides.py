@@ -14,8 +14,12 @@ whose phase reference is the Greenwich phase lag (pyTMD's default "OTIS" is not)
 Equation (2) treats f and u as constant: they change over the 18.6-year nodal cycle,
 so their rate is below 1e-8 of the tidal rate.
 
-pyTMD evaluates ``R_c(t) = f_c exp(i (V_c + u_c))`` on whole UTC hours (about 10 ms a
-call); in between, the fast rotation is exact and the slow nodal part is interpolated
+pyTMD evaluates ``R_c(t) = f_c exp(i (V_c + u_c))`` on whole UTC hours, for a block of
+REFERENCE_BLOCK hours in one call (a call costs about 2-3 ms whatever its length, most
+of it reading pyTMD's coefficient table, so the seed case's 97 hours take one call
+instead of 97; pyTMD's arguments are elementwise in time apart from a 7-term dot
+product per time, and the block gives the same values to the last bit as one call per
+hour: tests/forecast/test_tides.py); in between, the fast rotation is exact and the slow nodal part is interpolated
 linearly: ``R(t) = [S_a + w (S_b - S_a)] exp(i omega (t - t_a))`` with ``S_a = R(t_a)``,
 ``S_b = R(t_b) exp(-i omega (t_b - t_a))`` and ``w = (t - t_a) / (t_b - t_a)``. The
 nodal part drifts by at most 1.2e-5 rad an hour (K2, u = -17.7 deg sin N), so the
@@ -51,8 +55,11 @@ from numba import njit
 _MJD_UNIX = 40587.0
 #: pyTMD's corrections variant that matches Greenwich phase lags
 CORRECTIONS = "GOT"
-#: seconds between evaluations of the nodal arguments by pyTMD (about 10 ms each)
+#: seconds between evaluations of the nodal arguments by pyTMD
 REFERENCE_INTERVAL_S = 3600
+#: whole hours of nodal arguments computed per pyTMD call (a 96-h run and its margins
+#: take one call; the block is 128 x 3 x nconstituent floats)
+REFERENCE_BLOCK = 128
 
 
 def _pytmd_constituents():
@@ -105,7 +112,8 @@ class HarmonicCurrents:
     eastward: np.ndarray
     northward: np.ndarray
     omega: np.ndarray = field(init=False)
-    _references: dict = field(init=False, default_factory=dict, repr=False)
+    _block_start: int | None = field(init=False, default=None, repr=False)
+    _block: np.ndarray | None = field(init=False, default=None, repr=False)
     _stack: np.ndarray | None = field(init=False, default=None, repr=False)
     _grid_cache: tuple = field(init=False, default=(None, None), repr=False)
     _hour_turn: np.ndarray = field(init=False, repr=False)
@@ -115,14 +123,18 @@ class HarmonicCurrents:
         self._hour_turn = np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
 
     def _reference(self, slot: int) -> np.ndarray:
-        """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S)."""
-        if slot not in self._references:
-            when = np.datetime64(slot * REFERENCE_INTERVAL_S, "s")
-            f, u, greenwich = nodal_arguments([when], self.constituents)
-            if len(self._references) > 4:
-                self._references = {k: v for k, v in self._references.items() if abs(k - slot) <= 1}
-            self._references[slot] = f[0] * np.exp(1j * (greenwich[0] + u[0]))
-        return self._references[slot]
+        """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S), from the
+        block of REFERENCE_BLOCK hours that holds it; a slot outside the block computes a
+        new block starting one hour before it (a redone step may go back by part of an hour)."""
+        start = self._block_start
+        if start is None or not start <= slot < start + REFERENCE_BLOCK:
+            start = slot - 1
+            slots = np.arange(start, start + REFERENCE_BLOCK, dtype=np.int64)
+            when = (slots * REFERENCE_INTERVAL_S).astype("datetime64[s]")
+            f, u, greenwich = nodal_arguments(when, self.constituents)
+            self._block = f * np.exp(1j * (greenwich + u))
+            self._block_start = start
+        return self._block[slot - start]
 
     def _rotor(self, time) -> np.ndarray:
         """f exp(i (V + u)) per constituent at ``time`` (see the module docstring)."""

@@ -187,3 +187,18 @@ def test_sample_takes_the_cheaper_path(tmp_path, monkeypatch):
     for n in (1, cells, cells + 1):
         reader.get_with_rates([EAST, NORTH], t, np.full(n, 121.0), np.full(n, 40.0))
     assert called == ["points", "points", "grid"]
+
+
+def test_hourly_references_from_blocks_equal_one_pytmd_call_per_hour():
+    """The nodal arguments computed for a block of hours at once are the values of one
+    pyTMD call per hour, to the last bit, across block boundaries and backwards steps."""
+    from forecast.tides import REFERENCE_BLOCK, REFERENCE_INTERVAL_S, nodal_arguments
+
+    constituents = ("m2", "s2", "k1", "o1", "n2", "k2", "p1", "q1")
+    ones = np.ones((len(constituents), 1, 1))
+    harmonics = HarmonicCurrents.from_amplitude_phase(constituents, ones, 0 * ones, ones, 0 * ones)
+    first = int(np.datetime64("1999-02-08T06:00:00", "s").astype(np.int64)) // REFERENCE_INTERVAL_S
+    slots = list(range(first, first + REFERENCE_BLOCK + 5)) + [first + 3, first - 7, first + 2 * REFERENCE_BLOCK]
+    for slot in slots:
+        f, u, greenwich = nodal_arguments([np.datetime64(slot * REFERENCE_INTERVAL_S, "s")], constituents)
+        np.testing.assert_array_equal(harmonics._reference(slot), f[0] * np.exp(1j * (greenwich[0] + u[0])))
