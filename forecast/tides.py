@@ -15,11 +15,22 @@ Equation (2) treats f and u as constant: they change over the 18.6-year nodal cy
 so their rate is below 1e-8 of the tidal rate.
 
 pyTMD evaluates ``R_c(t) = f_c exp(i (V_c + u_c))`` on whole UTC hours, for a block of
-REFERENCE_BLOCK hours in one call (a call costs about 2-3 ms whatever its length, most
-of it reading pyTMD's coefficient table, so the seed case's 97 hours take one call
-instead of 97; pyTMD's arguments are elementwise in time apart from a 7-term dot
-product per time, and the block gives the same values to the last bit as one call per
-hour: tests/forecast/test_tides.py); in between, the fast rotation is exact and the slow nodal part is interpolated
+REFERENCE_BLOCK hours aligned to multiples of the block in one call (a call costs 2-3 ms
+whatever its length, most of it reading pyTMD's coefficient table, so the seed case's 97
+hours take one or two calls instead of 97; pyTMD's arguments are elementwise in time
+apart from a 7-term dot product per time, and a block gives the same values to the last
+bit as one call per hour: tests/forecast/test_tides.py).
+
+What pyTMD gives (the canonical constituent names, their angular speeds and the blocks
+of ``R_c``) is kept on disk in the cache folder (``$ICEDRIFT_CACHE_DIR``, else
+``~/.cache/icedrift``, under ``tides/``), keyed by pyTMD's version, the corrections
+variant and the constituents, because importing pyTMD costs 0.6-0.8 s of a run (it
+pulls in timescale's Earth-orientation tables, pint and scipy.interpolate); a run that
+finds its tables there does not import pyTMD. The tables are pyTMD's own float64
+values, stored without conversion (npz), so a run gives the same numbers with or
+without them; an unreadable file is recomputed and rewritten.
+
+Between wholehour: tests/forecast/test_tides.py); in between, the fast rotation is exact and the slow nodal part is interpolated
 linearly: ``R(t) = [S_a + w (S_b - S_a)] exp(i omega (t - t_a))`` with ``S_a = R(t_a)``,
 ``S_b = R(t_b) exp(-i omega (t_b - t_a))`` and ``w = (t - t_a) / (t_b - t_a)``. The
 nodal part drifts by at most 1.2e-5 rad an hour (K2, u = -17.7 deg sin N), so the
@@ -46,10 +57,17 @@ grid sum is shared by every particle (docs/bench/pipeline.md measures both).
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
+import zipfile
 from dataclasses import dataclass, field
+from importlib import metadata
 
 import numpy as np
 from numba import njit
+
+log = logging.getLogger("forecast.tides")
 
 #: Modified Julian Day of the Unix epoch 1970-01-01T00:00:00
 _MJD_UNIX = 40587.0
@@ -88,6 +106,14 @@ def parse_constituent(name: str) -> str:
     return parsed
 
 
+def canonical_constituents(names) -> tuple[str, ...]:
+    """:func:`parse_constituent` of each name, from the on-disk tables when they hold
+    this list (module docstring); ValueError naming the first unknown constituent."""
+    names = [str(n) for n in names]
+    table = _tables("names", names, lambda: {"names": np.array([parse_constituent(n) for n in names], dtype=str)})
+    return tuple(str(n) for n in table["names"])
+
+
 def nodal_arguments(times, constituents) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(f, u in radians, V in radians), each (ntime, nconstituent), at ``times``."""
     u, f, greenwich_degrees = _pytmd_constituents().arguments(
@@ -98,6 +124,57 @@ def nodal_arguments(times, constituents) -> tuple[np.ndarray, np.ndarray, np.nda
 def angular_speeds(constituents) -> np.ndarray:
     """Angular speed omega_c (rad/s) of each constituent."""
     return np.asarray(_pytmd_constituents().frequency(list(constituents), corrections=CORRECTIONS), float)
+
+
+def reference_block(constituents, block: int) -> np.ndarray:
+    """R_c = f_c exp(i (V_c + u_c)), complex (REFERENCE_BLOCK, nconstituent), at the whole
+    hours ``block * REFERENCE_BLOCK + k`` (hours since 1970, k = 0 .. REFERENCE_BLOCK - 1),
+    from the on-disk tables when they hold it (module docstring)."""
+
+    def compute():
+        slots = block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK, dtype=np.int64)
+        f, u, greenwich = nodal_arguments((slots * REFERENCE_INTERVAL_S).astype("datetime64[s]"), constituents)
+        return {"rotor": f * np.exp(1j * (greenwich + u))}
+
+    return _tables("rotor", [list(constituents), int(block)], compute)["rotor"]
+
+
+def cached_angular_speeds(constituents) -> np.ndarray:
+    """:func:`angular_speeds`, from the on-disk tables when they hold these constituents."""
+    return _tables("omega", list(constituents), lambda: {"omega": angular_speeds(constituents)})["omega"]
+
+
+#: tables read or computed in this process, by file name
+_TABLES: dict[str, dict[str, np.ndarray]] = {}
+
+
+def _tables(kind: str, key, compute) -> dict[str, np.ndarray]:
+    """The arrays of table ``kind`` for ``key`` (JSON-serialisable): from this process,
+    else from ``<cache>/tides/<kind>-<digest>.npz``, else ``compute()`` (which calls
+    pyTMD), written there atomically. The digest covers pyTMD's version and CORRECTIONS."""
+    from forecast.coast.cache import _cache_dir, _save_npz
+
+    try:
+        version = metadata.version("pyTMD")
+    except metadata.PackageNotFoundError:
+        version = "not installed"
+    text = json.dumps([kind, version, CORRECTIONS, key])
+    name = f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.npz"
+    if name in _TABLES:
+        return _TABLES[name]
+    path = _cache_dir(None) / "tides" / name
+    arrays = None
+    if path.is_file():
+        try:
+            with np.load(path) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            log.warning("recomputing the unreadable tidal table %s: %s", path, exc)
+    if arrays is None:
+        arrays = compute()
+        _save_npz(path, arrays)
+    _TABLES[name] = arrays
+    return arrays
 
 
 @dataclass
@@ -119,21 +196,17 @@ class HarmonicCurrents:
     _hour_turn: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
-        self.omega = angular_speeds(self.constituents)
+        self.omega = cached_angular_speeds(self.constituents)
         self._hour_turn = np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
 
     def _reference(self, slot: int) -> np.ndarray:
         """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S), from the
-        block of REFERENCE_BLOCK hours that holds it; a slot outside the block computes a
-        new block starting one hour before it (a redone step may go back by part of an hour)."""
+        block of REFERENCE_BLOCK hours that holds it (:func:`reference_block`)."""
         start = self._block_start
         if start is None or not start <= slot < start + REFERENCE_BLOCK:
-            start = slot - 1
-            slots = np.arange(start, start + REFERENCE_BLOCK, dtype=np.int64)
-            when = (slots * REFERENCE_INTERVAL_S).astype("datetime64[s]")
-            f, u, greenwich = nodal_arguments(when, self.constituents)
-            self._block = f * np.exp(1j * (greenwich + u))
-            self._block_start = start
+            block = slot // REFERENCE_BLOCK
+            self._block = reference_block(self.constituents, block)
+            self._block_start = start = block * REFERENCE_BLOCK
         return self._block[slot - start]
 
     def _rotor(self, time) -> np.ndarray:

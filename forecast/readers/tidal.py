@@ -11,7 +11,7 @@ from forecast.errors import InputError
 from forecast.readers.base import Coverage, Reader
 from forecast.readers.geometry import GridGeometry
 from forecast.readers.units import UnitError, conversion
-from forecast.tides import HarmonicCurrents, parse_constituent
+from forecast.tides import HarmonicCurrents, canonical_constituents
 
 EAST = "eastward_sea_water_velocity"
 NORTH = "northward_sea_water_velocity"
@@ -60,12 +60,10 @@ class TidalReader(Reader):
             raise InputError(self.path, f"missing tidal variables {missing}; found {sorted(map(str, ds.data_vars))}",
                              variable=missing[0])
         names = _constituent_names(self.path, ds)
-        canonical = []
-        for name in names:
-            try:
-                canonical.append(parse_constituent(name))
-            except ValueError:
-                raise InputError(self.path, f"unknown tidal constituent '{name}'", variable="constituent") from None
+        try:
+            canonical = canonical_constituents(names)
+        except ValueError as exc:
+            raise InputError(self.path, str(exc), variable="constituent") from None
         arrays = {}
         for var_name in _REQUIRED:
             var = ds[var_name]

@@ -202,3 +202,59 @@ def test_hourly_references_from_blocks_equal_one_pytmd_call_per_hour():
     for slot in slots:
         f, u, greenwich = nodal_arguments([np.datetime64(slot * REFERENCE_INTERVAL_S, "s")], constituents)
         np.testing.assert_array_equal(harmonics._reference(slot), f[0] * np.exp(1j * (greenwich[0] + u[0])))
+
+
+def test_tables_on_disk_give_pytmds_values_and_spare_its_import(tmp_path, monkeypatch):
+    """The names, speeds and hourly references from the cache folder are pyTMD's values
+    to the last bit; a process that finds them there does not import pyTMD; an
+    unreadable table is recomputed."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from forecast import tides
+
+    monkeypatch.setenv("ICEDRIFT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(tides, "_TABLES", {})
+    constituents = ("m2", "s2", "k1", "o1")
+    assert tides.canonical_constituents(["M2 ", "s2", "K1", "o1"]) == constituents
+    block = int(np.datetime64("1999-02-08T06:00:00", "s").astype(np.int64)) // 3600 // tides.REFERENCE_BLOCK
+    first = tides.reference_block(constituents, block)
+    speeds = tides.cached_angular_speeds(constituents)
+    files = sorted(p.name for p in (tmp_path / "tides").iterdir())
+    assert [f.split("-")[0] for f in files] == ["names", "omega", "rotor"]
+    monkeypatch.setattr(tides, "_TABLES", {})
+    np.testing.assert_array_equal(tides.reference_block(constituents, block), first)
+    np.testing.assert_array_equal(tides.cached_angular_speeds(constituents), speeds)
+    np.testing.assert_array_equal(speeds, tides.angular_speeds(constituents))
+    slots = block * tides.REFERENCE_BLOCK + np.array([0, 57, tides.REFERENCE_BLOCK - 1])
+    f, u, greenwich = tides.nodal_arguments((slots * 3600).astype("datetime64[s]"), constituents)
+    np.testing.assert_array_equal(first[slots - block * tides.REFERENCE_BLOCK], f * np.exp(1j * (greenwich + u)))
+
+    root = Path(__file__).resolve().parents[2]
+    script = ("import sys; from forecast import tides; import numpy as np; "
+              f"tides.canonical_constituents(['M2 ', 's2', 'K1', 'o1']); h = tides.HarmonicCurrents({constituents!r}, "
+              "np.ones((4, 2, 2), complex), np.ones((4, 2, 2), complex)); "
+              f"h._reference({int(slots[1])}); print('pyTMD' in sys.modules)")
+    env = {"ICEDRIFT_CACHE_DIR": str(tmp_path), "PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+
+    rotor_file = next((tmp_path / "tides").glob("rotor-*.npz"))
+    rotor_file.write_bytes(b"not a table")
+    monkeypatch.setattr(tides, "_TABLES", {})
+    np.testing.assert_array_equal(tides.reference_block(constituents, block), first)
+    with np.load(rotor_file) as npz:
+        np.testing.assert_array_equal(npz["rotor"], first)
+
+
+def test_unknown_constituent_is_named_and_not_cached(tmp_path, monkeypatch):
+    import pytest
+
+    from forecast import tides
+
+    monkeypatch.setenv("ICEDRIFT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(tides, "_TABLES", {})
+    with pytest.raises(ValueError, match="unknown tidal constituent 'zz9'"):
+        tides.canonical_constituents(["m2", "zz9"])
+    assert not (tmp_path / "tides").exists() or not list((tmp_path / "tides").glob("names-*"))
