@@ -17,55 +17,59 @@ from __future__ import annotations
 import netCDF4
 import numpy as np
 
-from forecast.writers.geojson import iso_time
+from forecast.writers.geojson import iso_times
 
 SERIES = ("mean_thickness_m", "mean_concentration", "ice_extent_km2", "relative_area", "particle_area_km2",
           "relative_particle_area", "mean_u_east", "mean_v_north", "mean_speed", "mean_along_axis",
           "centroid_lon", "centroid_lat", "active_particles", "ice_volume_m3")
 
 
-def _masked(var, k):
-    return np.ma.filled(var[:, k].astype(float), np.nan)
+def _masked(var):
+    """A (trajectory, time) variable as float64 with NaN where it is masked, read at once."""
+    return np.ma.filled(var[:].astype(float), np.nan)
 
 
 def summary_series(particles_nc, extents_km2: list[float], ice_density: float, axis_deg: float = 45.0
                    ) -> dict[str, list]:
-    """The summary time series as lists (one value per output time)."""
+    """The summary time series as lists (one value per output time).
+
+    Each variable is read from particles.nc once, whole (a read per variable and time
+    cost 0.2 s for the seed case's 97 times); the sums per time are those of one time's
+    column, as before, so the values are the same to the last bit."""
     out: dict[str, list] = {name: [] for name in SERIES}
-    out["time"] = []
     axis = np.deg2rad(axis_deg)
     with netCDF4.Dataset(particles_nc) as nc:
-        n_times = nc["time"].shape[0]
-        for k in range(n_times):
-            out["time"].append(iso_time(nc["time"], k))
-            lon, lat = _masked(nc["lon"], k), _masked(nc["lat"], k)
-            active = np.isfinite(lon) & np.isfinite(lat)
-            mass = _masked(nc["mass"], k)[active]
-            h = _masked(nc["thickness"], k)[active]
-            conc = _masked(nc["concentration"], k)[active]
-            u, v = _masked(nc["u"], k)[active], _masked(nc["v"], k)[active]
-            total = float(np.sum(mass))
-            n = int(active.sum())
-            out["active_particles"].append(n)
-            out["ice_volume_m3"].append(total / ice_density)
-            if n == 0 or total <= 0:
-                for name in ("mean_thickness_m", "mean_concentration", "particle_area_km2", "mean_u_east",
-                             "mean_v_north", "mean_speed", "mean_along_axis", "centroid_lon", "centroid_lat"):
-                    out[name].append(None)
-                continue
-            mean_u = float(np.sum(mass * u) / total)
-            mean_v = float(np.sum(mass * v) / total)
-            out["mean_thickness_m"].append(float(np.mean(h)))
-            out["mean_concentration"].append(float(np.mean(conc)))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                footprint = np.where(conc * h > 0, mass / (ice_density * conc * h), 0.0)
-            out["particle_area_km2"].append(float(np.sum(footprint)) / 1e6)
-            out["mean_u_east"].append(mean_u)
-            out["mean_v_north"].append(mean_v)
-            out["mean_speed"].append(float(np.hypot(mean_u, mean_v)))
-            out["mean_along_axis"].append(float(mean_u * np.sin(axis) + mean_v * np.cos(axis)))
-            out["centroid_lon"].append(float(np.sum(mass * lon[active]) / total))
-            out["centroid_lat"].append(float(np.sum(mass * lat[active]) / total))
+        out["time"] = iso_times(nc["time"])
+        columns = {name: _masked(nc[name]) for name in ("lon", "lat", "mass", "thickness", "concentration", "u", "v")}
+    for k in range(len(out["time"])):
+        lon, lat = columns["lon"][:, k], columns["lat"][:, k]
+        active = np.isfinite(lon) & np.isfinite(lat)
+        mass = columns["mass"][:, k][active]
+        h = columns["thickness"][:, k][active]
+        conc = columns["concentration"][:, k][active]
+        u, v = columns["u"][:, k][active], columns["v"][:, k][active]
+        total = float(np.sum(mass))
+        n = int(active.sum())
+        out["active_particles"].append(n)
+        out["ice_volume_m3"].append(total / ice_density)
+        if n == 0 or total <= 0:
+            for name in ("mean_thickness_m", "mean_concentration", "particle_area_km2", "mean_u_east",
+                         "mean_v_north", "mean_speed", "mean_along_axis", "centroid_lon", "centroid_lat"):
+                out[name].append(None)
+            continue
+        mean_u = float(np.sum(mass * u) / total)
+        mean_v = float(np.sum(mass * v) / total)
+        out["mean_thickness_m"].append(float(np.mean(h)))
+        out["mean_concentration"].append(float(np.mean(conc)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            footprint = np.where(conc * h > 0, mass / (ice_density * conc * h), 0.0)
+        out["particle_area_km2"].append(float(np.sum(footprint)) / 1e6)
+        out["mean_u_east"].append(mean_u)
+        out["mean_v_north"].append(mean_v)
+        out["mean_speed"].append(float(np.hypot(mean_u, mean_v)))
+        out["mean_along_axis"].append(float(mean_u * np.sin(axis) + mean_v * np.cos(axis)))
+        out["centroid_lon"].append(float(np.sum(mass * lon[active]) / total))
+        out["centroid_lat"].append(float(np.sum(mass * lat[active]) / total))
     out["ice_extent_km2"] = [float(a) for a in extents_km2]
     out["relative_area"] = _relative(out["ice_extent_km2"])
     out["relative_particle_area"] = _relative(out["particle_area_km2"])
