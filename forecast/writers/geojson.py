@@ -140,13 +140,14 @@ def export_ice_edge(fields_nc: Path, path: Path, water_geometry, bbox) -> list[f
         lon = np.asarray(nc["lon"][:], float)
         lat = np.asarray(nc["lat"][:], float)
         times = iso_times(nc["time"])
-        for k in range(len(times)):
-            geom = ice_edge_geometry(lon, lat, nc["siconc"][k], clip)
-            extent_km2 = polygon_area_km2(geom, bbox)
-            areas.append(extent_km2)
-            features.append({"type": "Feature", "geometry": mapping(geom) if not geom.is_empty
-                             else {"type": "MultiPolygon", "coordinates": []},
-                             "properties": {"time": times[k], "concentration_threshold":
-                                            ICE_EDGE_CONCENTRATION, "ice_extent_km2": round(extent_km2, 6)}})
+        siconc = nc["siconc"][:]             # one read (a read per time costs about 0.7 ms)
+    for k in range(len(times)):
+        geom = ice_edge_geometry(lon, lat, siconc[k], clip)
+        extent_km2 = polygon_area_km2(geom, bbox)
+        areas.append(extent_km2)
+        features.append({"type": "Feature", "geometry": mapping(geom) if not geom.is_empty
+                         else {"type": "MultiPolygon", "coordinates": []},
+                         "properties": {"time": times[k], "concentration_threshold":
+                                        ICE_EDGE_CONCENTRATION, "ice_extent_km2": round(extent_km2, 6)}})
     _write_json({"type": "FeatureCollection", "bbox": [float(b) for b in bbox], "features": features}, path)
     return areas
