@@ -62,14 +62,20 @@ class Environment:
         return found
 
     def _ocean_and_tides(self, name):
-        ocean = [r for r in self.readers.get("ocean", []) if name in r.variables]
-        tides = [r for r in self.readers.get("tides", []) if name in r.variables]
-        return ocean, tides
+        """(ocean readers, tides readers) holding ``name`` (kept per name, as _candidates)."""
+        key = ("water", name)
+        found = self._candidate_cache.get(key)
+        if found is None:
+            found = self._candidate_cache[key] = (
+                [r for r in self.readers.get("ocean", []) if name in r.variables],
+                [r for r in self.readers.get("tides", []) if name in r.variables])
+        return found
 
     def _water_readers(self, name, time=None):
-        """The ocean reader serving ``time`` (the first that covers it) plus every tides reader."""
+        """The ocean reader serving ``time`` (the first that covers it) plus every tides
+        reader. (With one ocean reader or none the time cannot change the choice.)"""
         ocean, tides = self._ocean_and_tides(name)
-        if time is not None:
+        if time is not None and len(ocean) > 1:
             t = np.datetime64(time, "s")
             ocean = [r for r in ocean if _covers(r, t, t)] or ocean
         return ocean[:1] + tides
@@ -80,7 +86,7 @@ class Environment:
         if name in WATER:
             return self._water_readers(name)
         candidates = self._candidates(name)
-        if time is not None:
+        if time is not None and len(candidates) > 1:    # one candidate serves every time
             t = np.datetime64(time, "s")
             covering = [(role, r) for role, r in candidates if _covers(r, t, t)]
             candidates = covering or candidates

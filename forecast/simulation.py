@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from forecast.errors import Cancelled, UnstableConfiguration
 from forecast.skips import CHECK_EVERY_S, StepSplitter, StressBound, dynamic_records, static_records
@@ -57,6 +58,33 @@ def rotate(u_east, v_north, angle):
     """(u_x, v_y) = R(angle)(u_east, v_north): east/north onto projected axes."""
     c, s = np.cos(angle), np.sin(angle)
     return c * u_east - s * v_north, s * u_east + c * v_north
+
+
+@njit(cache=True)
+def _rotate_onto_axes(alive, cos, sin, east0, north0, east1, north1, east2, north2, out):
+    """The dynamics forcing's three east/north pairs (east_p, north_p) rotated onto the
+    projected axes and scattered to every particle slot: for the k-th alive particle i,
+
+        out[2p, i] = cos_k east_p[k] - sin_k north_p[k]
+        out[2p + 1, i] = sin_k east_p[k] + cos_k north_p[k]
+
+    (:func:`rotate`: each term rounded as two products and a sum, as numpy rounds it,
+    so the result is the same to the last bit), and 0 at retired slots. ``cos``, ``sin``,
+    east_p, north_p: (n_alive,); out: (6, n)."""
+    k = 0
+    for i in range(alive.shape[0]):
+        if alive[i]:
+            c, s = cos[k], sin[k]
+            out[0, i] = c * east0[k] - s * north0[k]
+            out[1, i] = s * east0[k] + c * north0[k]
+            out[2, i] = c * east1[k] - s * north1[k]
+            out[3, i] = s * east1[k] + c * north1[k]
+            out[4, i] = c * east2[k] - s * north2[k]
+            out[5, i] = s * east2[k] + c * north2[k]
+            k += 1
+        else:
+            for p in range(6):
+                out[p, i] = 0.0
 
 
 @dataclass
@@ -128,7 +156,9 @@ class ForecastModel:
         if splitter is not None:
             self.book.skips["mevp_step_splitting"] = splitter.describe()
         self._angle = None
+        self._trig = None        # (angle array, alive mask or None when all alive, cos, sin)
         self._saved: dict[str, np.ndarray] = {}
+        self._state_names = tuple(state.arrays())   # the state's array fields, in order
 
     # ------------------------------------------------------------- geography
     def positions(self):
@@ -144,21 +174,35 @@ class ForecastModel:
 
     # ------------------------------------------------------------- forcing
     def dynamics_forcing(self, when: np.datetime64, lon, lat, angle) -> DynamicsForcing:
+        """Wind, water velocity and its time rate at the alive particles at ``when``,
+        rotated from east/north onto the projected axes by ``angle`` (radians,
+        :meth:`rotation`); zero at retired slots."""
         st = self.state
         alive = st.alive
-        n = st.n
-        wind = self.environment.sample(WIND, when, lon[alive], lat[alive])
-        u_w, v_w, dudt, dvdt = self.environment.water_velocity(when, lon[alive], lat[alive])
-        arrays = []
-        for east, north in ((wind[WIND[0]], wind[WIND[1]]), (u_w, v_w), (dudt, dvdt)):
-            ux, vy = rotate(np.asarray(east, float), np.asarray(north, float), angle[alive])
-            full_x, full_y = np.zeros(n), np.zeros(n)
-            full_x[alive], full_y[alive] = ux, vy
-            arrays += [full_x, full_y]
-        forcing = DynamicsForcing(*arrays)
+        every = bool(alive.all())
+        lon_a, lat_a = (lon, lat) if every else (lon[alive], lat[alive])
+        wind = self.environment.sample(WIND, when, lon_a, lat_a)
+        u_w, v_w, dudt, dvdt = self.environment.water_velocity(when, lon_a, lat_a)
+        cos, sin = self._trigonometry(angle, alive, every)
+        out = np.empty((6, st.n))
+        _rotate_onto_axes(alive, cos, sin, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in
+                                             (wind[WIND[0]], wind[WIND[1]], u_w, v_w, dudt, dvdt)), out)
+        forcing = DynamicsForcing(*out)
         if self.ssh_tilt:
             forcing.ssh_grad_x, forcing.ssh_grad_y = self.ssh_gradient(when)
         return forcing
+
+    def _trigonometry(self, angle, alive, every: bool):
+        """cos and sin of ``angle`` at the alive particles, kept while the same angle array
+        (refreshed every thermo_every steps) and the same particles come back."""
+        kept = self._trig
+        if kept is not None and kept[0] is angle and (kept[1] is None if every else
+                                                      kept[1] is not None and np.array_equal(kept[1], alive)):
+            return kept[2], kept[3]
+        at = np.asarray(angle, np.float64) if every else np.asarray(angle, np.float64)[alive]
+        cos, sin = np.cos(at), np.sin(at)
+        self._trig = (angle, None if every else alive.copy(), cos, sin)
+        return cos, sin
 
     def ssh_gradient(self, when: np.datetime64):
         """d(ssh)/dx, d(ssh)/dy (m/m) by centred differences over +-SSH_OFFSET_M in the projection."""
@@ -243,7 +287,9 @@ class ForecastModel:
         """The state before a step the splitter may undo, copied into buffers kept from
         step to step (allocated again only when an array's shape or dtype changes)."""
         buffers = self._saved
-        for name, values in self.state.arrays().items():
+        state = self.state
+        for name in self._state_names:
+            values = getattr(state, name)
             kept = buffers.get(name)
             if kept is None or kept.shape != values.shape or kept.dtype != values.dtype:
                 buffers[name] = values.copy()
