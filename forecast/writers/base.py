@@ -5,6 +5,9 @@ The simulation calls ``write`` whenever the writer's schedule is due. A writer t
 streams records into a file also supports restarts: ``flush()`` makes the file on
 disk complete up to the last record (so a checkpoint can copy it), and
 ``resume(simulation, records)`` reopens such a copy and continues after ``records``.
+Streaming writers hold records in memory (:class:`PendingRecords`) and write them in
+blocks; ``flush`` and ``close`` write what is held first, so the file's content is the
+same as with a write per record.
 """
 from __future__ import annotations
 
@@ -13,6 +16,40 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+
+#: a streaming writer keeps up to this many records in memory and writes them as one
+#: block (a netCDF write per variable and record costs about 0.2 ms, a block's share of
+#: it a fifth of that) ...
+BLOCK_RECORDS = 24
+#: ... or fewer, so that the records held stay under this many bytes (at least one record)
+BLOCK_BYTES = 16 * 2 ** 20
+
+
+class PendingRecords:
+    """Records a writer has taken but not yet written: ``add`` returns True when the
+    block is full (BLOCK_RECORDS, or BLOCK_BYTES of arrays) and should be written;
+    ``take`` hands them over, oldest first, with the index of the first."""
+
+    def __init__(self):
+        self._records: list[dict] = []
+        self._bytes = 0
+        self.first = 0
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def add(self, index: int, record: dict) -> bool:
+        if not self._records:
+            self.first = index
+        self._records.append(record)
+        self._bytes += sum(getattr(v, "nbytes", 8) for v in record.values())
+        return len(self._records) >= BLOCK_RECORDS or self._bytes >= BLOCK_BYTES
+
+    def take(self) -> tuple[int, list[dict]]:
+        records, first = self._records, self.first
+        self._records, self._bytes = [], 0
+        return first, records
 
 
 @dataclass(frozen=True)

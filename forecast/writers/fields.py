@@ -13,7 +13,7 @@ import netCDF4
 import numpy as np
 
 from forecast.writers.attributes import VARIABLES, fill_value
-from forecast.writers.base import IterationInterval, Writer
+from forecast.writers.base import IterationInterval, PendingRecords, Writer
 from forecast.writers.sph_interpolation import OutputGrid, grid_particles
 
 FIELD_NAMES = ("siconc", "sithick", "sivol", "siu", "siv")
@@ -41,6 +41,7 @@ class FieldsWriter(Writer):
         self.global_attributes = global_attributes
         self.volume_errors: list[float] = []
         self._nc: netCDF4.Dataset | None = None
+        self._pending = PendingRecords()
 
     def initialise(self, simulation) -> None:
         nc = netCDF4.Dataset(self.path, "w", format="NETCDF4")
@@ -82,28 +83,44 @@ class FieldsWriter(Writer):
         self._nc = netCDF4.Dataset(self.path, "a")
         self.records = records
         self.volume_errors = [float(v) for v in self._nc["ice_volume_error"][:records]]
+        self._pending = PendingRecords()
 
     def write(self, simulation) -> None:
+        """Grid the snapshot and take the record (NaN and land cells masked, written as
+        _FillValue), in blocks (writers.base)."""
         snap = simulation.snapshot()
         gridded = grid_particles(self.grid, snap.lon, snap.lat, snap.x, snap.y, snap.smoothing_length, snap.mass,
                                  snap.floe_thickness, snap.u_east, snap.v_north, snap.alive, self.ice_density,
                                  self.kernel)
         values = {"siconc": gridded.concentration, "sithick": gridded.floe_thickness,
                   "sivol": gridded.mean_thickness, "siu": gridded.u_east, "siv": gridded.v_north}
-        nc = self._nc
         k = self.records
-        nc["time"][k] = hours_since(snap.time, self.start)
         land = ~self.grid.water
+        record = {"time": hours_since(snap.time, self.start), "ice_volume_error": gridded.volume_error}
         for name, field in values.items():
             data = np.ma.masked_invalid(np.asarray(field, np.float64))
             data[land] = np.ma.masked
-            nc[name][k, :, :] = data
-        nc["ice_volume_error"][k] = gridded.volume_error
+            record[name] = data
         self.volume_errors.append(gridded.volume_error)
         self.records = k + 1
+        if self._pending.add(k, record):
+            self._write_pending()
+
+    def _write_pending(self) -> None:
+        """Write the records held, one block per variable, times first .. first + n."""
+        first, records = self._pending.take()
+        if not records:
+            return
+        nc = self._nc
+        last = first + len(records)
+        nc["time"][first:last] = np.array([r["time"] for r in records])
+        for name in FIELD_NAMES:
+            nc[name][first:last, :, :] = np.ma.stack([r[name] for r in records])
+        nc["ice_volume_error"][first:last] = np.array([r["ice_volume_error"] for r in records])
 
     def flush(self) -> None:
         if self._nc is not None:
+            self._write_pending()
             self._nc.sync()
 
     def close(self, simulation) -> None:

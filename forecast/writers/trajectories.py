@@ -15,7 +15,7 @@ import netCDF4
 import numpy as np
 
 from forecast.writers.attributes import VARIABLES, fill_value
-from forecast.writers.base import IterationInterval, Writer
+from forecast.writers.base import IterationInterval, PendingRecords, Writer
 from forecast.writers.fields import hours_since, time_units
 
 DATA_NAMES = ("lon", "lat", "u", "v", "mass", "thickness", "concentration", "smoothing_length")
@@ -32,6 +32,7 @@ class TrajectoryWriter(Writer):
         self.ids = np.asarray(ids, np.int64)
         self.global_attributes = global_attributes
         self._nc: netCDF4.Dataset | None = None
+        self._pending = PendingRecords()
 
     def initialise(self, simulation) -> None:
         nc = netCDF4.Dataset(self.path, "w", format="NETCDF4")
@@ -57,28 +58,46 @@ class TrajectoryWriter(Writer):
     def resume(self, simulation, records: int) -> None:
         self._nc = netCDF4.Dataset(self.path, "a")
         self.records = records
+        self._pending = PendingRecords()
 
     def write(self, simulation) -> None:
+        """Take the snapshot's record: values as float64 with the mask of retired or
+        non-finite entries (written as _FillValue), in blocks (writers.base)."""
         snap = simulation.snapshot()
-        nc = self._nc
         k = self.records
-        nc["time"][k] = hours_since(snap.time, self.start)
         dead = ~np.asarray(snap.alive, bool)
         values = {"lon": snap.lon, "lat": snap.lat, "u": snap.u_east, "v": snap.v_north, "mass": snap.mass,
                   "thickness": snap.floe_thickness, "concentration": snap.concentration,
                   "smoothing_length": snap.smoothing_length}
+        record = {"time": hours_since(snap.time, self.start), "alive": (~dead).astype(np.int8)}
         for name, array in values.items():
-            data = np.ma.masked_array(np.asarray(array, np.float64), mask=dead | ~np.isfinite(array))
-            nc[name][:, k] = data
-        nc["alive"][:, k] = (~dead).astype(np.int8)
+            record[name] = np.array(array, np.float64)
+            record[name + ".mask"] = dead | ~np.isfinite(array)
         self.records = k + 1
+        if self._pending.add(k, record):
+            self._write_pending()
+
+    def _write_pending(self) -> None:
+        """Write the records held, one block per variable, columns first .. first + n."""
+        first, records = self._pending.take()
+        if not records:
+            return
+        nc = self._nc
+        last = first + len(records)
+        nc["time"][first:last] = np.array([r["time"] for r in records])
+        for name in DATA_NAMES:
+            data = np.stack([r[name] for r in records], axis=1)
+            mask = np.stack([r[name + ".mask"] for r in records], axis=1)
+            nc[name][:, first:last] = np.ma.masked_array(data, mask=mask)
+        nc["alive"][:, first:last] = np.stack([r["alive"] for r in records], axis=1)
 
     def flush(self) -> None:
         if self._nc is not None:
+            self._write_pending()
             self._nc.sync()
 
     def close(self, simulation) -> None:
         if self._nc is not None:
-            self._nc.sync()
+            self.flush()
             self._nc.close()
             self._nc = None
