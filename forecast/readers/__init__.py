@@ -31,13 +31,15 @@ __all__ = ["open_reader", "Reader", "Coverage", "ConstantReader", "GriddedReader
 
 def open_dataset(path) -> xr.Dataset:
     """Open a NetCDF file lazily with packing decoded and times left raw; a missing,
-    truncated or corrupt file is an InputError naming it."""
+    truncated or corrupt file is an InputError naming it. No pandas indexes are built for
+    the coordinates (the readers select by position, never by label; building them
+    reads every coordinate and costs about 0.1 s of a run's first files)."""
     path = Path(path)
     if not path.exists():
         raise InputError(str(path), "file not found")
     try:
         return xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False,
-                               mask_and_scale=True, cache=False)
+                               mask_and_scale=True, cache=False, create_default_indexes=False)
     except (OSError, ValueError, RuntimeError, KeyError) as exc:
         raise InputError(str(path), f"not a readable NetCDF file (truncated or corrupt?): {exc}") from None
 
