@@ -136,7 +136,22 @@ def bench(
     out.print(res["machine"])
 
 
+def _single_forecast_without_dask() -> None:
+    """Mark dask absent for this process (its ``sys.modules`` entry None, Python's way to
+    make an import fail) when it is about to run ``icedrift run``.
+
+    A single forecast uses no dask, but xarray imports dask (0.3-0.5 s, a tenth of the
+    seed case's run) only to ask, for every array it makes, whether it is a dask array;
+    with dask absent it answers no at once. Only the console script's own process does
+    this, and only for ``run``: ensembles, the service and anything that calls ``app``
+    in a process of its own (the tests) keep dask."""
+    if "dask" not in sys.modules:
+        sys.modules["dask"] = None
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["run"]:
+        _single_forecast_without_dask()
     try:
         app()
     except SystemExit:

@@ -62,3 +62,19 @@ def test_ensemble_with_a_missing_scene_is_exit_2_naming_the_file(tmp_path):
     assert res.returncode == 2
     assert "members.toml" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_run_works_without_importing_dask(tmp_path):
+    """``icedrift run`` marks dask absent (xarray would import it only to test arrays):
+    the one-hour seed case still writes its products, and dask was never imported."""
+    from pathlib import Path
+
+    scene = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "scene.toml"
+    probe = ("import atexit, sys; atexit.register(lambda: print('dask imported:', "
+             "sys.modules.get('dask') is not None)); from service.cli import main; main()")
+    res = subprocess.run([sys.executable, "-c", probe, "run", str(scene), "--out", str(tmp_path / "run"), "--quiet",
+                          "--set", "duration_hours=1", "--set", "physics.rheology=free-drift",
+                          "--set", 'output.products=["report.json"]'], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "dask imported: False" in res.stdout
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["report.json", "run.json"]
