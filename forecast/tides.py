@@ -194,10 +194,14 @@ class HarmonicCurrents:
     _stack: np.ndarray | None = field(init=False, default=None, repr=False)
     _grid_cache: tuple = field(init=False, default=(None, None), repr=False)
     _hour_turn: np.ndarray = field(init=False, repr=False)
+    _i_omega: np.ndarray = field(init=False, repr=False)
+    #: (slot, R(t_a), R(t_b) exp(-i omega 3600 s) - R(t_a)) of the hour last interpolated in
+    _segment: tuple | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self):
         self.omega = cached_angular_speeds(self.constituents)
         self._hour_turn = np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
+        self._i_omega = 1j * self.omega
 
     def _reference(self, slot: int) -> np.ndarray:
         """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S), from the
@@ -211,15 +215,19 @@ class HarmonicCurrents:
 
     def _rotor(self, time) -> np.ndarray:
         """f exp(i (V + u)) per constituent at ``time`` (see the module docstring)."""
-        seconds = np.datetime64(np.atleast_1d(time)[0], "ns").astype("int64") * 1e-9
+        when = time if isinstance(time, np.datetime64) else np.atleast_1d(time)[0]
+        seconds = np.datetime64(when, "ns").astype("int64") * 1e-9
         slot = int(np.floor(seconds / REFERENCE_INTERVAL_S))
         offset = seconds - slot * REFERENCE_INTERVAL_S
-        start = self._reference(slot)
         if offset == 0.0:
-            return start
-        end = self._reference(slot + 1) * self._hour_turn
+            return self._reference(slot)
+        kept = self._segment
+        if kept is None or kept[0] != slot:
+            start = self._reference(slot)
+            end = self._reference(slot + 1) * self._hour_turn
+            kept = self._segment = (slot, start, end - start)
         weight = offset / REFERENCE_INTERVAL_S
-        return (start + weight * (end - start)) * np.exp(1j * self.omega * offset)
+        return (kept[1] + weight * kept[2]) * np.exp(self._i_omega * offset)
 
     @classmethod
     def from_amplitude_phase(cls, constituents, u_amplitude, u_phase_deg, v_amplitude, v_phase_deg):
