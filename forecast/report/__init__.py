@@ -47,7 +47,8 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
 
     work = Path(work)
     fields_nc, particles_nc = work / "fields.nc", work / "particles.nc"
-    export_particles(particles_nc, work / "particles.geojson")
+    if "particles.geojson" in scene.output.products:      # nothing else reads it
+        export_particles(particles_nc, work / "particles.geojson")
     extents = export_ice_edge(fields_nc, work / "ice_edge.geojson", inputs.water_geometry, scene.domain.bbox)
     ice_edge = json.loads((work / "ice_edge.geojson").read_text())
     series = summary_series(particles_nc, extents, scene.physics.ice_density)
