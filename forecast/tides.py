@@ -14,8 +14,23 @@ whose phase reference is the Greenwich phase lag (pyTMD's default "OTIS" is not)
 Equation (2) treats f and u as constant: they change over the 18.6-year nodal cycle,
 so their rate is below 1e-8 of the tidal rate.
 
-pyTMD evaluates ``R_c(t) = f_c exp(i (V_c + u_c))`` on whole UTC hours (about 10 ms a
-call); in between, the fast rotation is exact and the slow nodal part is interpolated
+pyTMD evaluates ``R_c(t) = f_c exp(i (V_c + u_c))`` on whole UTC hours, for a block of
+REFERENCE_BLOCK hours aligned to multiples of the block in one call (a call costs 2-3 ms
+whatever its length, most of it reading pyTMD's coefficient table, so the seed case's 97
+hours take one or two calls instead of 97; pyTMD's arguments are elementwise in time
+apart from a 7-term dot product per time, and a block gives the same values to the last
+bit as one call per hour: tests/forecast/test_tides.py).
+
+What pyTMD gives (the canonical constituent names, their angular speeds and the blocks
+of ``R_c``) is kept on disk in the cache folder (``$ICEDRIFT_CACHE_DIR``, else
+``~/.cache/icedrift``, under ``tides/``), keyed by pyTMD's version, the corrections
+variant and the constituents, because importing pyTMD costs 0.6-0.8 s of a run (it
+pulls in timescale's Earth-orientation tables, pint and scipy.interpolate); a run that
+finds its tables there does not import pyTMD. The tables are pyTMD's own float64
+values, stored without conversion (npz), so a run gives the same numbers with or
+without them; an unreadable file is recomputed and rewritten.
+
+Between wholehour: tests/forecast/test_tides.py); in between, the fast rotation is exact and the slow nodal part is interpolated
 linearly: ``R(t) = [S_a + w (S_b - S_a)] exp(i omega (t - t_a))`` with ``S_a = R(t_a)``,
 ``S_b = R(t_b) exp(-i omega (t_b - t_a))`` and ``w = (t - t_a) / (t_b - t_a)``. The
 nodal part drifts by at most 1.2e-5 rad an hour (K2, u = -17.7 deg sin N), so the
@@ -42,17 +57,27 @@ grid sum is shared by every particle (docs/bench/pipeline.md measures both).
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
+import zipfile
 from dataclasses import dataclass, field
+from importlib import metadata
 
 import numpy as np
 from numba import njit
+
+log = logging.getLogger("forecast.tides")
 
 #: Modified Julian Day of the Unix epoch 1970-01-01T00:00:00
 _MJD_UNIX = 40587.0
 #: pyTMD's corrections variant that matches Greenwich phase lags
 CORRECTIONS = "GOT"
-#: seconds between evaluations of the nodal arguments by pyTMD (about 10 ms each)
+#: seconds between evaluations of the nodal arguments by pyTMD
 REFERENCE_INTERVAL_S = 3600
+#: whole hours of nodal arguments computed per pyTMD call (a 96-h run and its margins
+#: take one call; the block is 128 x 3 x nconstituent floats)
+REFERENCE_BLOCK = 128
 
 
 def _pytmd_constituents():
@@ -81,6 +106,14 @@ def parse_constituent(name: str) -> str:
     return parsed
 
 
+def canonical_constituents(names) -> tuple[str, ...]:
+    """:func:`parse_constituent` of each name, from the on-disk tables when they hold
+    this list (module docstring); ValueError naming the first unknown constituent."""
+    names = [str(n) for n in names]
+    table = _tables("names", names, lambda: {"names": np.array([parse_constituent(n) for n in names], dtype=str)})
+    return tuple(str(n) for n in table["names"])
+
+
 def nodal_arguments(times, constituents) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(f, u in radians, V in radians), each (ntime, nconstituent), at ``times``."""
     u, f, greenwich_degrees = _pytmd_constituents().arguments(
@@ -91,6 +124,57 @@ def nodal_arguments(times, constituents) -> tuple[np.ndarray, np.ndarray, np.nda
 def angular_speeds(constituents) -> np.ndarray:
     """Angular speed omega_c (rad/s) of each constituent."""
     return np.asarray(_pytmd_constituents().frequency(list(constituents), corrections=CORRECTIONS), float)
+
+
+def reference_block(constituents, block: int) -> np.ndarray:
+    """R_c = f_c exp(i (V_c + u_c)), complex (REFERENCE_BLOCK, nconstituent), at the whole
+    hours ``block * REFERENCE_BLOCK + k`` (hours since 1970, k = 0 .. REFERENCE_BLOCK - 1),
+    from the on-disk tables when they hold it (module docstring)."""
+
+    def compute():
+        slots = block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK, dtype=np.int64)
+        f, u, greenwich = nodal_arguments((slots * REFERENCE_INTERVAL_S).astype("datetime64[s]"), constituents)
+        return {"rotor": f * np.exp(1j * (greenwich + u))}
+
+    return _tables("rotor", [list(constituents), int(block)], compute)["rotor"]
+
+
+def cached_angular_speeds(constituents) -> np.ndarray:
+    """:func:`angular_speeds`, from the on-disk tables when they hold these constituents."""
+    return _tables("omega", list(constituents), lambda: {"omega": angular_speeds(constituents)})["omega"]
+
+
+#: tables read or computed in this process, by file name
+_TABLES: dict[str, dict[str, np.ndarray]] = {}
+
+
+def _tables(kind: str, key, compute) -> dict[str, np.ndarray]:
+    """The arrays of table ``kind`` for ``key`` (JSON-serialisable): from this process,
+    else from ``<cache>/tides/<kind>-<digest>.npz``, else ``compute()`` (which calls
+    pyTMD), written there atomically. The digest covers pyTMD's version and CORRECTIONS."""
+    from forecast.coast.cache import _cache_dir, _save_npz
+
+    try:
+        version = metadata.version("pyTMD")
+    except metadata.PackageNotFoundError:
+        version = "not installed"
+    text = json.dumps([kind, version, CORRECTIONS, key])
+    name = f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.npz"
+    if name in _TABLES:
+        return _TABLES[name]
+    path = _cache_dir(None) / "tides" / name
+    arrays = None
+    if path.is_file():
+        try:
+            with np.load(path) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            log.warning("recomputing the unreadable tidal table %s: %s", path, exc)
+    if arrays is None:
+        arrays = compute()
+        _save_npz(path, arrays)
+    _TABLES[name] = arrays
+    return arrays
 
 
 @dataclass
@@ -105,36 +189,45 @@ class HarmonicCurrents:
     eastward: np.ndarray
     northward: np.ndarray
     omega: np.ndarray = field(init=False)
-    _references: dict = field(init=False, default_factory=dict, repr=False)
+    _block_start: int | None = field(init=False, default=None, repr=False)
+    _block: np.ndarray | None = field(init=False, default=None, repr=False)
     _stack: np.ndarray | None = field(init=False, default=None, repr=False)
     _grid_cache: tuple = field(init=False, default=(None, None), repr=False)
     _hour_turn: np.ndarray = field(init=False, repr=False)
+    _i_omega: np.ndarray = field(init=False, repr=False)
+    #: (slot, R(t_a), R(t_b) exp(-i omega 3600 s) - R(t_a)) of the hour last interpolated in
+    _segment: tuple | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self):
-        self.omega = angular_speeds(self.constituents)
+        self.omega = cached_angular_speeds(self.constituents)
         self._hour_turn = np.exp(-1j * self.omega * REFERENCE_INTERVAL_S)
+        self._i_omega = 1j * self.omega
 
     def _reference(self, slot: int) -> np.ndarray:
-        """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S)."""
-        if slot not in self._references:
-            when = np.datetime64(slot * REFERENCE_INTERVAL_S, "s")
-            f, u, greenwich = nodal_arguments([when], self.constituents)
-            if len(self._references) > 4:
-                self._references = {k: v for k, v in self._references.items() if abs(k - slot) <= 1}
-            self._references[slot] = f[0] * np.exp(1j * (greenwich[0] + u[0]))
-        return self._references[slot]
+        """R_c at the whole-hour slot (seconds since 1970 / REFERENCE_INTERVAL_S), from the
+        block of REFERENCE_BLOCK hours that holds it (:func:`reference_block`)."""
+        start = self._block_start
+        if start is None or not start <= slot < start + REFERENCE_BLOCK:
+            block = slot // REFERENCE_BLOCK
+            self._block = reference_block(self.constituents, block)
+            self._block_start = start = block * REFERENCE_BLOCK
+        return self._block[slot - start]
 
     def _rotor(self, time) -> np.ndarray:
         """f exp(i (V + u)) per constituent at ``time`` (see the module docstring)."""
-        seconds = np.datetime64(np.atleast_1d(time)[0], "ns").astype("int64") * 1e-9
+        when = time if isinstance(time, np.datetime64) else np.atleast_1d(time)[0]
+        seconds = np.datetime64(when, "ns").astype("int64") * 1e-9
         slot = int(np.floor(seconds / REFERENCE_INTERVAL_S))
         offset = seconds - slot * REFERENCE_INTERVAL_S
-        start = self._reference(slot)
         if offset == 0.0:
-            return start
-        end = self._reference(slot + 1) * self._hour_turn
+            return self._reference(slot)
+        kept = self._segment
+        if kept is None or kept[0] != slot:
+            start = self._reference(slot)
+            end = self._reference(slot + 1) * self._hour_turn
+            kept = self._segment = (slot, start, end - start)
         weight = offset / REFERENCE_INTERVAL_S
-        return (start + weight * (end - start)) * np.exp(1j * self.omega * offset)
+        return (kept[1] + weight * kept[2]) * np.exp(self._i_omega * offset)
 
     @classmethod
     def from_amplitude_phase(cls, constituents, u_amplitude, u_phase_deg, v_amplitude, v_phase_deg):
