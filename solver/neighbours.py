@@ -4,8 +4,11 @@ Particles j are neighbours of particle k when |x_k - x_j| < s l_kj, with the pai
 smoothing length l_kj = (l_k + l_j) / 2 (shared PHYSICS.md section 1) and the kernel
 support s (3 for the Gaussian, 2 for Wendland C2). The criterion is symmetric in
 (k, j), so the lists are symmetric, which the momentum-conserving stress divergence
-needs. Cells are at least s * max(l) wide, so a 3 x 3 block of cells holds every
-candidate; the search is O(N) and runs in parallel over query particles.
+needs. Cells are at least s * max(l) wide, so a block of 3 x 3 cells (4 wide or tall
+where rounding puts an end of the reach on a cell edge) holds every candidate: a query
+visits the cells from its coordinates minus to plus its largest pair radius
+(``cell_range``), with the cell arithmetic of the sort, so no pair is lost to rounding. The search is O(N) and
+runs in parallel over query particles.
 
 The lists are compressed rows (CSR): the neighbours of query particle k are
 ``neighbours[offsets[k]:offsets[k+1]]``, self excluded. Only the first
@@ -51,6 +54,32 @@ def _cell_grid(x, y, n, cell_size):
 
 
 @njit(cache=True)
+def cell_index(v, origin, inv, n_cells):
+    """The cell (0 .. n_cells - 1) of coordinate v (m) on an axis of cells 1 / inv wide
+    from ``origin``: int((v - origin) inv), clamped to the grid. Non-decreasing in v,
+    which the scans rely on (see ``cell_range``); NaN goes to cell 0."""
+    u = (v - origin) * inv
+    if not u > 0.0:
+        return 0
+    if u >= n_cells - 1:
+        return n_cells - 1
+    return int(u)
+
+
+@njit(cache=True)
+def cell_range(v, reach, origin, inv, n_cells):
+    """First and last cells that can hold a point within ``reach`` (m) of coordinate v.
+
+    For a point w (a float) with |w - v| < reach exactly, fl(v - reach) <= w <= fl(v + reach)
+    (rounding is monotone and w is representable), so, ``cell_index`` being
+    non-decreasing, cell_index(w) lies between the cells of the two rounded ends. This
+    holds whatever the rounding of the cell arithmetic, unlike taking one cell either
+    side of v's own cell: with cells exactly as wide as the search radius, a pair just
+    inside the radius can round two cells apart (docs/bench/neighbour-exactness.md)."""
+    return cell_index(v - reach, origin, inv, n_cells), cell_index(v + reach, origin, inv, n_cells)
+
+
+@njit(cache=True)
 def cell_sort(x, y, cell_size):
     """Counting sort of points into square cells.
 
@@ -63,9 +92,7 @@ def cell_sort(x, y, cell_size):
     cell_of = np.empty(n, np.int64)
     counts = np.zeros(ncx * ncy + 1, np.int64)
     for i in range(n):
-        cx = min(int((x[i] - xmin) * inv), ncx - 1)
-        cy = min(int((y[i] - ymin) * inv), ncy - 1)
-        c = cy * ncx + cx
+        c = cell_index(y[i], ymin, inv, ncy) * ncx + cell_index(x[i], xmin, inv, ncx)
         cell_of[i] = c
         counts[c + 1] += 1
     for c in range(ncx * ncy):
@@ -88,11 +115,11 @@ def _count(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy
         xk = x[k]
         yk = y[k]
         lk = l[k]
-        cx = min(int((xk - xmin) * inv), ncx - 1)
-        cy = min(int((yk - ymin) * inv), ncy - 1)
+        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
+        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
         c = 0
-        for jy in range(max(cy - 1, 0), min(cy + 2, ncy)):
-            for jx in range(max(cx - 1, 0), min(cx + 2, ncx)):
+        for jy in range(y_lo, y_hi + 1):
+            for jx in range(x_lo, x_hi + 1):
                 cell = jy * ncx + jx
                 for s in range(cell_start[cell], cell_start[cell + 1]):
                     j = order[s]
@@ -114,11 +141,11 @@ def _fill(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy,
         xk = x[k]
         yk = y[k]
         lk = l[k]
-        cx = min(int((xk - xmin) * inv), ncx - 1)
-        cy = min(int((yk - ymin) * inv), ncy - 1)
+        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
+        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
         p = offsets[k]
-        for jy in range(max(cy - 1, 0), min(cy + 2, ncy)):
-            for jx in range(max(cx - 1, 0), min(cx + 2, ncx)):
+        for jy in range(y_lo, y_hi + 1):
+            for jx in range(x_lo, x_hi + 1):
                 cell = jy * ncx + jx
                 for s in range(cell_start[cell], cell_start[cell + 1]):
                     j = order[s]
@@ -144,14 +171,15 @@ def split_length(smoothing_length):
 
 
 @njit(cache=True, parallel=True)
-def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s,
-                     large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split, l_max,
+def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, xs1, ys1, size_s, ncx_s,
+                     ncy_s, large, order_b, start_b, xb0, yb0, xb1, yb1, size_b, ncx_b, ncy_b, l_split, l_max,
                      offsets, neighbours, fill):
     """Count (fill False) or write (fill True) the lists of the first n_query points
     against two cell grids: ``small`` points (l <= l_split) in cells of s l_split and
-    ``large`` ones in cells of s l_max. A query k reaches the cells within
-    s (l_k + l_split) / 2 on the first grid and s (l_k + l_max) / 2 on the second, the
-    largest pair radius s l_kj either can hold."""
+    ``large`` ones in cells of s l_max (members' boxes [xs0, xs1] x [ys0, ys1] and
+    [xb0, xb1] x [yb0, yb1], m). A query k reaches the cells within s (l_k + l_split) / 2
+    on the first grid and s (l_k + l_max) / 2 on the second, the largest pair radius
+    s l_kj either can hold, found by ``cell_range`` with the cell arithmetic of the sort."""
     counts = np.zeros(n_query, np.int64)
     for k in prange(n_query):
         xk = x[k]
@@ -161,20 +189,24 @@ def _visit_two_grids(x, y, l, n_query, kind, small, order_s, start_s, xs0, ys0, 
         p = offsets[k] if fill else 0
         for grid in range(2):
             if grid == 0:
-                members, order, start, gx0, gy0 = small, order_s, start_s, xs0, ys0
+                members, order, start, gx0, gy0, gx1, gy1 = small, order_s, start_s, xs0, ys0, xs1, ys1
                 size, ncx, ncy = size_s, ncx_s, ncy_s
                 reach_len = support_radius(0.5 * (lk + l_split), kind)
             else:
-                members, order, start, gx0, gy0 = large, order_b, start_b, xb0, yb0
+                members, order, start, gx0, gy0, gx1, gy1 = large, order_b, start_b, xb0, yb0, xb1, yb1
                 size, ncx, ncy = size_b, ncx_b, ncy_b
                 reach_len = support_radius(0.5 * (lk + l_max), kind)
             if members.shape[0] == 0:
                 continue
-            reach = int(math.ceil(reach_len / size))
-            cx = int(math.floor((xk - gx0) / size))
-            cy = int(math.floor((yk - gy0) / size))
-            for jy in range(max(cy - reach, 0), min(cy + reach + 1, ncy)):
-                for jx in range(max(cx - reach, 0), min(cx + reach + 1, ncx)):
+            # skip a grid whose members' box lies beyond reach_len: fl(xk + reach_len) < gx0 <= x_j
+            # rules out |xk - x_j| < reach_len, by the rounding argument of ``cell_range``
+            if xk + reach_len < gx0 or xk - reach_len > gx1 or yk + reach_len < gy0 or yk - reach_len > gy1:
+                continue
+            inv = 1.0 / size
+            x_lo, x_hi = cell_range(xk, reach_len, gx0, inv, ncx)
+            y_lo, y_hi = cell_range(yk, reach_len, gy0, inv, ncy)
+            for jy in range(y_lo, y_hi + 1):
+                for jx in range(x_lo, x_hi + 1):
                     cell = jy * ncx + jx
                     for s in range(start[cell], start[cell + 1]):
                         j = members[order[s]]
@@ -225,18 +257,26 @@ def build_neighbours(x, y, smoothing_length, n_query, kind):
         return offsets, neighbours
     small = np.flatnonzero(smoothing_length <= l_split)
     large = np.flatnonzero(smoothing_length > l_split)
-    order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s = cell_sort(x[small], y[small], support_radius(l_split, kind))
-    order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b = cell_sort(x[large], y[large], support_radius(lmax, kind))
+    x_s = x[small]
+    y_s = y[small]
+    x_b = x[large]
+    y_b = y[large]
+    order_s, start_s, xs0, ys0, size_s, ncx_s, ncy_s = cell_sort(x_s, y_s, support_radius(l_split, kind))
+    order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b = cell_sort(x_b, y_b, support_radius(lmax, kind))
+    xs1 = x_s.max()
+    ys1 = y_s.max()
+    xb1 = x_b.max()
+    yb1 = y_b.max()
     none = np.zeros(0, np.int32)
-    counts = _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, size_s,
-                              ncx_s, ncy_s, large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split,
-                              lmax, offsets, none, False)
+    counts = _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, xs1, ys1,
+                              size_s, ncx_s, ncy_s, large, order_b, start_b, xb0, yb0, xb1, yb1, size_b, ncx_b,
+                              ncy_b, l_split, lmax, offsets, none, False)
     for k in range(n_query):
         offsets[k + 1] = offsets[k] + counts[k]
     neighbours = np.empty(offsets[n_query], np.int32)
-    _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, size_s, ncx_s,
-                     ncy_s, large, order_b, start_b, xb0, yb0, size_b, ncx_b, ncy_b, l_split, lmax, offsets,
-                     neighbours, True)
+    _visit_two_grids(x, y, smoothing_length, n_query, kind, small, order_s, start_s, xs0, ys0, xs1, ys1, size_s,
+                     ncx_s, ncy_s, large, order_b, start_b, xb0, yb0, xb1, yb1, size_b, ncx_b, ncy_b, l_split,
+                     lmax, offsets, neighbours, True)
     return offsets, neighbours
 
 
