@@ -30,6 +30,7 @@ from forecast.errors import Cancelled, InputError, SceneError, UserError
 from forecast.products import FIGURES, PRODUCTS, WORK_DIR
 from forecast.scene import Scene, scene_digest, steps
 from forecast.simulation import Simulation, build_model
+from forecast.timestep import attach as attach_time_steps
 from forecast.writers.base import time_interval
 from forecast.writers.checkpoint import CheckpointWriter, load_checkpoint, restore_streams
 from forecast.writers.fields import FieldsWriter
@@ -228,6 +229,7 @@ def build_simulation(scene: Scene, inputs: Inputs, model, work: Path, digest: st
         writers.append(CheckpointWriter(work / CHECKPOINT_DIR,
                                         time_interval(scene.output.checkpoint_interval_hours, dt), streams, digest))
     simulation = Simulation(model, dt, steps(scene, scene.duration_hours), writers)
+    attach_time_steps(scene, model, simulation)
     return simulation, fields, particles, streams
 
 

@@ -142,9 +142,47 @@ class Numerics(_Section):
         description="Redo a step whose mEVP solve ends above this residual, m/s, with more iterations, then as "
                     "substeps (5e-5: the seed case within 0.7% of its reference, docs/bench/pareto.md); 0: never.")
     max_step_splits: int = Field(3, ge=0, le=6, description="Most halvings of such a step (2^n substeps).")
+    dt_max_factor: int = Field(
+        1, ge=1, le=60,
+        description="Adaptive dynamics step: steps of k x dt_dynamics with k <= this, chosen from the CFL number, "
+                    "the forcing's rate of change, the drag response time and mEVP convergence, never across an "
+                    "output or thermodynamic time (forecast/timestep.py); 1: fixed dt_dynamics.")
+    dt_cfl: float = Field(
+        0.25, gt=0.0, le=0.5,
+        description="Adaptive step: largest particle displacement per step in smoothing lengths (the solver splits "
+                    "a step above 0.5).")
+    dt_forcing_change: float = Field(
+        0.05, gt=0.0, le=1.0,
+        description="Adaptive step: largest relative change of the free-drift velocity U_w + alpha W over one step, 1.")
+    dt_response: float = Field(
+        0.0, ge=0.0, le=10.0,
+        description="Adaptive step: largest step in units of the drag response time rho_i h / (rho_w C_w |u - U_w|), "
+                    "1; 0: not applied.")
+    thermo_max_coarsening: int = Field(
+        1, ge=1, le=24,
+        description="Defer column steps while their effect is negligible, integrating up to this many "
+                    "dt_thermodynamics in one step (forecast/timestep.py); 1: every dt_thermodynamics.")
+    thermo_thickness_change: float = Field(
+        0.002, gt=0.0, le=0.1,
+        description="Coarsened thermodynamics: largest relative floe-thickness change over a deferred interval, 1.")
+    thermo_temperature_change_k: float = Field(
+        0.5, gt=0.0, le=10.0,
+        description="Coarsened thermodynamics: largest surface-temperature change over a deferred interval, K.")
     thermodynamics_model: Literal["zero-layer", "multi-layer"] = Field(
         "multi-layer", description="Column model: multi-layer conduction (seed eq. 1; the default, chosen in "
         "docs/bench/thermo.md: same cost, no spurious midday melt) or the Semtner zero-layer.")
+
+    @model_validator(mode="after")
+    def _adaptive_within_bounds(self):
+        longest = self.dt_dynamics * self.dt_max_factor
+        if longest > 3600.0:
+            raise ValueError(f"numerics.dt_max_factor = {self.dt_max_factor} with dt_dynamics = {self.dt_dynamics:g} s "
+                             f"allows steps of {longest:g} s, above the 3600 s limit of a dynamics step")
+        longest = self.dt_thermodynamics * self.thermo_max_coarsening
+        if longest > 86400.0:
+            raise ValueError(f"numerics.thermo_max_coarsening = {self.thermo_max_coarsening} with dt_thermodynamics "
+                             f"= {self.dt_thermodynamics:g} s allows column steps of {longest:g} s, above one day")
+        return self
 
 
 class Output(_Section):

@@ -103,6 +103,11 @@ class Bookkeeping:
 class ForecastModel:
     """Particle state plus the physics that moves it."""
 
+    #: forecast.timestep.ThermoCoarsening when column steps may be deferred (timestep.attach)
+    thermo_coarsening = None
+    #: forecast.timestep.AdaptiveSteps of the simulation that steps this model (timestep.attach)
+    time_stepper = None
+
     def __init__(self, state: ParticleState, projection, environment, dynamics, thermo, start: np.datetime64,
                  thermo_every: int, thermo_dt: float, fill_missing: Callable | None = None,
                  thermo_variables: tuple[str, ...] = (), ssh_tilt: bool = False,
@@ -202,42 +207,69 @@ class ForecastModel:
         return forcing
 
     # ------------------------------------------------------------- stepping
-    def step(self, iteration: int, dt: float) -> None:
-        """Advance from iteration to iteration + 1: the dynamics (as free drift when the
-        stress bound allows, split when mEVP did not converge; forecast.skips), then the
-        thermodynamics when due."""
+    def step(self, iteration: int, dt: float, steps: int = 1, output_due: bool = True) -> None:
+        """Advance from base iteration ``iteration`` to ``iteration + steps`` in one
+        dynamics step of ``steps * dt`` seconds (forecast.timestep: the adaptive step;
+        ``dt`` is the base step), as free drift when the stress bound allows and split
+        when mEVP did not converge (forecast.skips); then the thermodynamics when a
+        thermodynamic time is reached, unless the coarsening defers it (never when
+        ``output_due``: a writer is due at the new iteration)."""
         st = self.state
+        steps = int(steps)
         dynamics = self.dynamics
-        if self.stress_bound is not None and self.stress_bound.free_drift(st, iteration, self.book):
+        if self.stress_bound is not None and self.stress_bound.free_drift(st, iteration, self.book, steps):
             dynamics = self.free_dynamics
         splitter = self.splitter if dynamics is self.dynamics else None
         saved = self._save_state() if splitter is not None else None
         alive_before = st.alive.copy()
         start = iteration * dt
-        diag = self._advance(dynamics, iteration, start, dt, refresh_angle=iteration % self.thermo_every == 0)
+        end = iteration + steps
+        span = steps * dt
+        refresh = (iteration + steps - 1) // self.thermo_every != (iteration - 1) // self.thermo_every
+        diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
         if saved is not None and splitter.needs_split(diag):
-            diags = self._split(dynamics, splitter, iteration, start, dt, saved, diag)
+            diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
         else:
             diags = [diag]
         for k, d in enumerate(diags):
             self._record_dynamics(d, alive_before if k == 0 else None)
-        self.check_finite(iteration + 1, dt, "dynamics")
-        if self.thermo is not None and (iteration + 1) % self.thermo_every == 0:
-            lon, lat = self.positions()
-            tforcing = self.thermo_forcing(self.time_at((iteration + 1) * dt), lon, lat)
-            alive_before = st.alive.copy()
-            try:
-                tdiag = self.thermo.step(st, tforcing, self.thermo_dt)
-            except SolverError as exc:
-                raise UnstableConfiguration(f"thermodynamic step at {(iteration + 1) * dt / 3600.0:.2f} h: "
-                                            f"{exc}") from None
-            st.alive[np.asarray(tdiag.melted_out, np.int64)] = False
-            self.book.melted_out += int(np.count_nonzero(alive_before & ~st.alive))
-            self.book.thermodynamic_steps += 1
-            for message in getattr(tdiag, "warnings", ()) or ():
-                self.book.warn(str(message))
-            self.check_finite(iteration + 1, dt, "thermodynamics")
+        if self.time_stepper is not None:
+            self.time_stepper.after(self.book, steps, len(diags))
+        self.check_finite(end, dt, "dynamics")
+        if self.thermo is not None and end % self.thermo_every == 0:
+            self._thermo_step(end, dt, output_due)
         self.book.dynamics_steps += 1
+
+    def _thermo_step(self, end: int, dt: float, output_due: bool) -> None:
+        """The column step at base iteration ``end``: of thermo_dt seconds, or of the
+        pending time the coarsening gives (forecast.timestep; skipped when it defers)."""
+        st = self.state
+        coarsening = self.thermo_coarsening
+        interval = self.thermo_dt if coarsening is None else coarsening.interval(self.book, output_due)
+        if interval <= 0.0:
+            return
+        lon, lat = self.positions()
+        tforcing = self.thermo_forcing(self.time_at(end * dt), lon, lat)
+        alive_before = st.alive.copy()
+        h_before = st.floe_thickness[alive_before].copy() if coarsening is not None else None
+        surface = getattr(self.thermo, "surface_temperature", None)
+        t_before = (np.array(surface, float)[alive_before] if coarsening is not None and surface is not None
+                    and np.shape(surface) == alive_before.shape else None)
+        try:
+            tdiag = self.thermo.step(st, tforcing, interval)
+        except SolverError as exc:
+            raise UnstableConfiguration(f"thermodynamic step at {end * dt / 3600.0:.2f} h: {exc}") from None
+        st.alive[np.asarray(tdiag.melted_out, np.int64)] = False
+        self.book.melted_out += int(np.count_nonzero(alive_before & ~st.alive))
+        self.book.thermodynamic_steps += 1
+        for message in getattr(tdiag, "warnings", ()) or ():
+            self.book.warn(str(message))
+        self.check_finite(end, dt, "thermodynamics")
+        if coarsening is not None:
+            surface = getattr(self.thermo, "surface_temperature", None)
+            t_after = (np.array(surface, float)[alive_before] if t_before is not None and surface is not None
+                       else None)
+            coarsening.measured(self.book, interval, h_before, st.floe_thickness[alive_before], t_before, t_after)
 
     def _save_state(self) -> dict[str, np.ndarray]:
         """The state before a step the splitter may undo, copied into buffers kept from
@@ -371,6 +403,9 @@ class ForecastModel:
 class Simulation:
     """dt, stop iteration and writers; ``run`` steps the model and writes what is due."""
 
+    #: forecast.timestep.AdaptiveSteps when the dynamics step adapts (timestep.attach); None: fixed dt
+    time_stepper = None
+
     def __init__(self, model: ForecastModel, dt: float, stop_iteration: int,
                  writers: list[Writer] | None = None):
         self.model = model
@@ -409,15 +444,32 @@ class Simulation:
                 writer.initialise(self)
             self._write_due()
         started = wallclock.perf_counter()
+        stepper = self.time_stepper
+        self.model.time_stepper = stepper
         while self.iteration < self.stop_iteration:
             if cancel is not None and cancel():
                 raise Cancelled(f"cancelled at iteration {self.iteration} of {self.stop_iteration}")
-            self.model.step(self.iteration, self.dt)
-            self.iteration += 1
+            steps = 1 if stepper is None else stepper.choose(self.model, self.iteration, self._room())
+            end = self.iteration + steps
+            due = end == self.stop_iteration or any(w.schedule.due(end, self.stop_iteration) for w in self.writers)
+            self.model.step(self.iteration, self.dt, steps, output_due=due)
+            self.iteration = end
             self._write_due()
             if progress is not None:
                 progress(self.iteration, self.stop_iteration)
         self.wall_seconds += wallclock.perf_counter() - started
+
+    def _room(self) -> int:
+        """Base steps from the current iteration to the next write, thermodynamic time or the end."""
+        it = self.iteration
+        marks = [self.stop_iteration]
+        for writer in self.writers:
+            every = writer.schedule.steps
+            marks.append((it // every + 1) * every)
+        if self.model.thermo is not None:
+            every = self.model.thermo_every
+            marks.append((it // every + 1) * every)
+        return max(1, min(marks) - it)
 
     def close(self) -> None:
         for writer in self.writers:

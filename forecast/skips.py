@@ -80,9 +80,11 @@ class StressBound:
     threshold_m_s: float
     check_every: int
 
-    def free_drift(self, state, iteration: int, book) -> bool:
-        """True when this step may run as free drift."""
-        if book.free_drift_now < 0 or iteration % self.check_every == 0:
+    def free_drift(self, state, iteration: int, book, steps: int = 1) -> bool:
+        """True when the step from base iteration ``iteration`` over ``steps`` base steps
+        may run as free drift (re-checked when those steps hold a multiple of check_every)."""
+        due = (iteration + steps - 1) // self.check_every != (iteration - 1) // self.check_every
+        if book.free_drift_now < 0 or due:
             bound = stress_speed_bound(state, self.params)
             book.stress_bound_max_m_s = max(book.stress_bound_max_m_s, bound)
             free = int(bound <= self.threshold_m_s)
@@ -141,6 +143,9 @@ def dynamic_records(book) -> dict:
             "adapted_steps": book.split_steps, "largest_split": book.largest_split,
             "substeps_run": book.substeps_run, "discarded_iterations": book.discarded_iterations,
             "still_above_after_finest_split": book.split_unresolved}
+    from forecast.timestep import records
+
+    out.update(records(book))
     return out
 
 
