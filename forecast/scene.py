@@ -158,6 +158,10 @@ class Numerics(_Section):
         0.0, ge=0.0, le=10.0,
         description="Adaptive step: largest step in units of the drag response time rho_i h / (rho_w C_w |u - U_w|), "
                     "1; 0: not applied.")
+    dt_deformation_change: float = Field(
+        0.002, gt=0.0, le=1.0,
+        description="Adaptive step: largest relative change of a particle's concentration or floe thickness over "
+                    "one step (from the last step's rate), 1.")
     thermo_max_coarsening: int = Field(
         1, ge=1, le=24,
         description="Defer column steps while their effect is negligible, integrating up to this many "

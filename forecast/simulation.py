@@ -222,6 +222,9 @@ class ForecastModel:
         splitter = self.splitter if dynamics is self.dynamics else None
         saved = self._save_state() if splitter is not None else None
         alive_before = st.alive.copy()
+        stepper = self.time_stepper
+        before = ((st.concentration[alive_before].copy(), st.floe_thickness[alive_before].copy())
+                  if stepper is not None else None)
         start = iteration * dt
         end = iteration + steps
         span = steps * dt
@@ -233,8 +236,9 @@ class ForecastModel:
             diags = [diag]
         for k, d in enumerate(diags):
             self._record_dynamics(d, alive_before if k == 0 else None)
-        if self.time_stepper is not None:
-            self.time_stepper.after(self.book, steps, len(diags))
+        if stepper is not None:
+            stepper.after(self.book, steps, len(diags), before,
+                          (st.concentration[alive_before], st.floe_thickness[alive_before]))
         self.check_finite(end, dt, "dynamics")
         if self.thermo is not None and end % self.thermo_every == 0:
             self._thermo_step(end, dt, output_due)

@@ -9,7 +9,7 @@ and error added are measured in docs/bench/adaptive-steps.md.
 stays the base step dt_0; output times, checkpoints and thermodynamic steps stay whole
 multiples of it. Each dynamics step is k dt_0 with the integer
 
-    k = min(K_cap, K_room, 2 k_prev, k_ceiling, k_cfl, k_forcing, k_response)
+    k = min(K_cap, K_room, 2 k_prev, k_ceiling, k_cfl, k_forcing, k_response, k_deformation)
 
 - K_cap = ``numerics.dt_max_factor`` (1: the adaptation is off);
 - K_room: base steps to the next output, checkpoint, thermodynamic step or the end
@@ -35,6 +35,13 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   water drag, tau = rho_i h / (rho_w C_w |u - U_w|) (s; h the floe thickness),
 
       k_response = floor(c_tau min(tau) / dt_0),    c_tau = ``numerics.dt_response`` (0: not applied)
+
+- the ice's own rate of change (e): from the last dynamics step (of k' dt_0 seconds), per
+  particle, the relative change of concentration A and floe thickness h (convergence
+  and ridging, where the step's truncation error of the thickness field is made),
+
+      d = max_particles max(|dA| / max(A, A_FLOOR), |dh| / max(h, H_FLOOR)) / (k' dt_0)     (1/s)
+      k_deformation = floor(eps_D / (d dt_0)),    eps_D = ``numerics.dt_deformation_change`` (default 0.002)
 
 - mEVP convergence (d): a step that the splitter of forecast.skips had to redo as 2^j
   substeps sets k_ceiling = max(1, k / 2^j); the ceiling doubles again after every step
@@ -82,7 +89,10 @@ DRAG_SPEED_FLOOR = 1e-3
 
 ADAPTIVE = "adaptive_time_step"
 THERMO = "thermodynamics_coarsening"
-LIMITS = ("cap", "room", "growth", "mevp", "cfl", "forcing", "response")
+#: concentration below which the relative concentration change is taken against this floor
+#: (ice this sparse is gridded below the 0.15 ice edge and carries no strength)
+A_FLOOR = 0.05
+LIMITS = ("cap", "room", "growth", "mevp", "cfl", "forcing", "response", "deformation")
 
 
 class AdaptiveSteps:
@@ -90,10 +100,14 @@ class AdaptiveSteps:
 
     Its counts and state live in ``book.skips[ADAPTIVE]`` (checkpoints carry them)."""
 
-    def __init__(self, max_factor: int, cfl: float, forcing_change: float, response: float, base_dt: float):
-        if max_factor < 1 or not cfl > 0 or not forcing_change > 0 or response < 0 or not base_dt > 0:
+    def __init__(self, max_factor: int, cfl: float, forcing_change: float, response: float, base_dt: float,
+                 deformation_change: float = 0.002):
+        if (max_factor < 1 or not cfl > 0 or not forcing_change > 0 or response < 0 or not base_dt > 0
+                or not deformation_change > 0):
             raise ValueError("adaptive step needs max_factor >= 1, cfl > 0, forcing_change > 0, response >= 0, "
-                             f"dt > 0 (got {max_factor}, {cfl}, {forcing_change}, {response}, {base_dt})")
+                             f"dt > 0, deformation_change > 0 (got {max_factor}, {cfl}, {forcing_change}, "
+                             f"{response}, {base_dt}, {deformation_change})")
+        self.deformation_change = float(deformation_change)
         self.max_factor = int(max_factor)
         self.cfl = float(cfl)
         self.forcing_change = float(forcing_change)
@@ -102,7 +116,8 @@ class AdaptiveSteps:
 
     def describe(self) -> dict:
         return {"max_factor": self.max_factor, "cfl": self.cfl, "forcing_change": self.forcing_change,
-                "response": self.response, "base_dt_s": self.base_dt,
+                "response": self.response, "deformation_change": self.deformation_change,
+                "base_dt_s": self.base_dt, "deformation_rate_per_s": 0.0, "largest_deformation_rate_per_s": 0.0,
                 "steps": 0, "base_steps": 0, "largest_factor": 1, "factor_counts": {},
                 "limited_by": {name: 0 for name in LIMITS}, "last_factor": 1, "ceiling": self.max_factor}
 
@@ -142,7 +157,9 @@ class AdaptiveSteps:
         rate = np.maximum(change, np.hypot(rate0[0], rate0[1]))
         speed_fd = np.hypot(fd0[0], fd0[1])
         relative = float(np.max(rate / np.maximum(speed_fd, U_FLOOR)))
-        out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt)}
+        out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt),
+               "deformation": _floor_steps(self.deformation_change,
+                                           float(model.book.skips[ADAPTIVE]["deformation_rate_per_s"]) * self.base_dt)}
         speed = np.maximum(np.hypot(st.u[alive], st.v[alive]), speed_fd)
         out["cfl"] = _floor_steps(self.cfl, float(np.max(speed / st.smoothing_length[alive])) * self.base_dt)
         if self.response > 0:
@@ -167,9 +184,18 @@ class AdaptiveSteps:
               v_w + alpha * np.asarray(wind["northward_wind"], float))
         return fd, (u_w, v_w), (dudt, dvdt)
 
-    def after(self, book, k: int, split: int) -> None:
-        """Count a step of k base steps; ``split``: the substeps the mEVP splitter used (1: none)."""
+    def after(self, book, k: int, split: int, before=None, after=None) -> None:
+        """Count a step of k base steps; ``split``: the substeps the mEVP splitter used (1: none);
+        ``before``, ``after``: (concentration, floe thickness) of the particles alive before
+        the step, before and after it (for k_deformation)."""
         rec = self.record(book)
+        if before is not None and after is not None and before[0].size:
+            change = np.maximum(np.abs(after[0] - before[0]) / np.maximum(before[0], A_FLOOR),
+                                np.abs(after[1] - before[1]) / np.maximum(before[1], H_FLOOR))
+            change = change[np.isfinite(change)]
+            rate = float(np.max(change)) / (k * self.base_dt) if change.size else 0.0
+            rec["deformation_rate_per_s"] = rate
+            rec["largest_deformation_rate_per_s"] = max(float(rec["largest_deformation_rate_per_s"]), rate)
         rec["steps"] += 1
         rec["base_steps"] += int(k)
         rec["largest_factor"] = max(int(rec["largest_factor"]), int(k))
@@ -259,6 +285,8 @@ def records(book) -> dict:
                          "reason": (f"dynamics steps of k x {rec['base_dt_s']:g} s, k <= numerics.dt_max_factor = "
                                     f"{rec['max_factor']}, chosen from the CFL number (<= {rec['cfl']:g}), the "
                                     f"free-drift velocity's relative change over a step (<= {rec['forcing_change']:g})"
+                                    f", the ice's relative change of concentration and thickness over a step "
+                                    f"(<= {rec['deformation_change']:g})"
                                     + (f", the drag response time (k dt <= {rec['response']:g} tau)"
                                        if rec["response"] > 0 else "")
                                     + " and mEVP convergence; never across an output or thermodynamic time")}
@@ -279,7 +307,7 @@ def attach(scene, model, simulation) -> None:
     num = scene.numerics
     if num.dt_max_factor > 1:
         simulation.time_stepper = AdaptiveSteps(num.dt_max_factor, num.dt_cfl, num.dt_forcing_change,
-                                                num.dt_response, num.dt_dynamics)
+                                                num.dt_response, num.dt_dynamics, num.dt_deformation_change)
         model.book.skips.setdefault(ADAPTIVE, simulation.time_stepper.describe())
     if num.thermo_max_coarsening > 1 and model.thermo is not None:
         model.thermo_coarsening = ThermoCoarsening(num.thermo_max_coarsening, num.thermo_thickness_change,
