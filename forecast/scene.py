@@ -143,29 +143,33 @@ class Numerics(_Section):
                     "substeps (5e-5: the seed case within 0.7% of its reference, docs/bench/pareto.md); 0: never.")
     max_step_splits: int = Field(3, ge=0, le=6, description="Most halvings of such a step (2^n substeps).")
     dt_max_factor: int = Field(
-        1, ge=1, le=60,
-        description="Adaptive dynamics step: steps of k x dt_dynamics with k <= this, chosen from the CFL number, "
-                    "the forcing's rate of change, the drag response time and mEVP convergence, never across an "
-                    "output or thermodynamic time (forecast/timestep.py); 1: fixed dt_dynamics.")
+        10, ge=1, le=60,
+        description="Adaptive dynamics step: steps of k x dt_dynamics with k <= this (and k dt_dynamics <= 3600 s), "
+                    "chosen from the CFL number, the forcing's rate of change, the ice's deformation rate and mEVP "
+                    "convergence, never across an output or thermodynamic time (forecast/timestep.py; 10: the seed "
+                    "case 4.7% from its reference at 22% less CPU, docs/bench/adaptive-steps.md); 1: fixed "
+                    "dt_dynamics.")
     dt_cfl: float = Field(
         0.25, gt=0.0, le=0.5,
         description="Adaptive step: largest particle displacement per step in smoothing lengths (the solver splits "
                     "a step above 0.5).")
     dt_forcing_change: float = Field(
-        0.05, gt=0.0, le=1.0,
-        description="Adaptive step: largest relative change of the free-drift velocity U_w + alpha W over one step, 1.")
+        0.04, gt=0.0, le=1.0,
+        description="Adaptive step: largest relative change of the free-drift velocity U_w + alpha W over one step, 1 "
+                    "(0.04: seed case 4.7% from its reference, 0.05: 4.9%, docs/bench/adaptive-steps.md).")
     dt_response: float = Field(
         0.0, ge=0.0, le=10.0,
         description="Adaptive step: largest step in units of the drag response time rho_i h / (rho_w C_w |u - U_w|), "
                     "1; 0: not applied.")
     dt_deformation_change: float = Field(
-        0.002, gt=0.0, le=1.0,
+        0.001, gt=0.0, le=1.0,
         description="Adaptive step: largest relative change of a particle's concentration or floe thickness over "
-                    "one step (from the last step's rate), 1.")
+                    "one step (from the last step's rate), 1 (0.001; 0.002 lets the seed case's error reach 5.4%).")
     thermo_max_coarsening: int = Field(
         1, ge=1, le=24,
         description="Defer column steps while their effect is negligible, integrating up to this many "
-                    "dt_thermodynamics in one step (forecast/timestep.py); 1: every dt_thermodynamics.")
+                    "dt_thermodynamics in one step (forecast/timestep.py); 1 (default: the seed case gains no "
+                    "measurable time, docs/bench/adaptive-steps.md): every dt_thermodynamics.")
     thermo_thickness_change: float = Field(
         0.002, gt=0.0, le=0.1,
         description="Coarsened thermodynamics: largest relative floe-thickness change over a deferred interval, 1.")
@@ -178,15 +182,25 @@ class Numerics(_Section):
 
     @model_validator(mode="after")
     def _adaptive_within_bounds(self):
+        """A dt_max_factor given in the scene must keep steps within 3600 s; the default is
+        capped instead (:meth:`step_factor_cap`), so every dt_dynamics stays valid."""
         longest = self.dt_dynamics * self.dt_max_factor
-        if longest > 3600.0:
+        if longest > 3600.0 and "dt_max_factor" in self.model_fields_set:
             raise ValueError(f"numerics.dt_max_factor = {self.dt_max_factor} with dt_dynamics = {self.dt_dynamics:g} s "
                              f"allows steps of {longest:g} s, above the 3600 s limit of a dynamics step")
         longest = self.dt_thermodynamics * self.thermo_max_coarsening
-        if longest > 86400.0:
+        if longest > 86400.0 and "thermo_max_coarsening" in self.model_fields_set:
             raise ValueError(f"numerics.thermo_max_coarsening = {self.thermo_max_coarsening} with dt_thermodynamics "
                              f"= {self.dt_thermodynamics:g} s allows column steps of {longest:g} s, above one day")
         return self
+
+    def coarsening_cap(self) -> int:
+        """The thermodynamics coarsening's cap: thermo_max_coarsening, at most one day of column steps."""
+        return max(1, min(self.thermo_max_coarsening, int(86400.0 // self.dt_thermodynamics)))
+
+    def step_factor_cap(self) -> int:
+        """The adaptive step's cap: dt_max_factor, at most 3600 s / dt_dynamics (at least 1)."""
+        return max(1, min(self.dt_max_factor, int(3600.0 // self.dt_dynamics)))
 
 
 class Output(_Section):

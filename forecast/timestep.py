@@ -11,7 +11,7 @@ multiples of it. Each dynamics step is k dt_0 with the integer
 
     k = min(K_cap, K_room, 2 k_prev, k_ceiling, k_cfl, k_forcing, k_response, k_deformation)
 
-- K_cap = ``numerics.dt_max_factor`` (1: the adaptation is off);
+- K_cap = ``numerics.dt_max_factor`` (default 10; at most 3600 s / dt_0; 1: the adaptation is off);
 - K_room: base steps to the next output, checkpoint, thermodynamic step or the end
   (a step never crosses one); 2 k_prev: the step at most doubles from one step to the next;
 - CFL (a): with the largest particle speed s = max(|u|, |u_fd|) (m/s, the ice's own
@@ -27,10 +27,14 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   window T = K dt_0 is sampled from the readers at both ends, and the water's exact time
   rate (``Environment.water_velocity``: tidal harmonics, ocean slices) at its start:
 
-      r = max_particles max(|u_fd(t+T) - u_fd(t)| / T, |dU_w/dt(t)|) / max(|u_fd(t)|, U_FLOOR)   (1/s)
-      k_forcing = floor(eps_F / (r dt_0)),    eps_F = ``numerics.dt_forcing_change`` (default 0.05)
+      r = max_particles max(|u_fd(t+T) - u_fd(t)| / T, |dU_w/dt(t)|) / max(|u_fd(t)|, S)     (1/s)
+      S = max(rms_particles |u_fd(t)|, U_FLOOR)
+      k_forcing = floor(eps_F / (r dt_0)),    eps_F = ``numerics.dt_forcing_change`` (default 0.04)
 
-  i.e. the forcing's velocity changes by at most eps_F of itself over one step;
+  i.e. the forcing's velocity changes by at most eps_F of itself, or of the scene's rms
+  free-drift speed S where it is locally weaker (at slack water: an absolute velocity
+  error costs the same displacement there as anywhere, and the error measures are over
+  the scene, so a local slack point must not hold the whole scene at dt_0);
 - drag response time (c): the e-folding time of the ice's velocity under the quadratic
   water drag, tau = rho_i h / (rho_w C_w |u - U_w|) (s; h the floe thickness),
 
@@ -41,7 +45,7 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   and ridging, where the step's truncation error of the thickness field is made),
 
       d = max_particles max(|dA| / max(A, A_FLOOR), |dh| / max(h, H_FLOOR)) / (k' dt_0)     (1/s)
-      k_deformation = floor(eps_D / (d dt_0)),    eps_D = ``numerics.dt_deformation_change`` (default 0.002)
+      k_deformation = floor(eps_D / (d dt_0)),    eps_D = ``numerics.dt_deformation_change`` (default 0.001)
 
 - mEVP convergence (d): a step that the splitter of forecast.skips had to redo as 2^j
   substeps sets k_ceiling = max(1, k / 2^j); the ceiling doubles again after every step
@@ -76,8 +80,8 @@ import math
 
 import numpy as np
 
-#: m/s, the free-drift speed below which relative forcing changes are taken against this
-#: floor: a drift of 2 cm/s moves the ice 72 m in an hour, far below the 1-2 km particle
+#: m/s, the scene's rms free-drift speed below which relative forcing changes are taken
+#: against this floor: a drift of 2 cm/s moves the ice 72 m in an hour, far below the 1-2 km particle
 #: spacing, so relative changes of such slow forcing bound nothing that matters
 U_FLOOR = 0.02
 #: m, thickness below which the relative growth rate is taken against this floor (new ice
@@ -101,7 +105,7 @@ class AdaptiveSteps:
     Its counts and state live in ``book.skips[ADAPTIVE]`` (checkpoints carry them)."""
 
     def __init__(self, max_factor: int, cfl: float, forcing_change: float, response: float, base_dt: float,
-                 deformation_change: float = 0.002):
+                 deformation_change: float = 0.001):
         if (max_factor < 1 or not cfl > 0 or not forcing_change > 0 or response < 0 or not base_dt > 0
                 or not deformation_change > 0):
             raise ValueError("adaptive step needs max_factor >= 1, cfl > 0, forcing_change > 0, response >= 0, "
@@ -156,7 +160,8 @@ class AdaptiveSteps:
         change = np.hypot(fd1[0] - fd0[0], fd1[1] - fd0[1]) / span
         rate = np.maximum(change, np.hypot(rate0[0], rate0[1]))
         speed_fd = np.hypot(fd0[0], fd0[1])
-        relative = float(np.max(rate / np.maximum(speed_fd, U_FLOOR)))
+        scale = max(float(np.sqrt(np.mean(speed_fd ** 2))), U_FLOOR)
+        relative = float(np.max(rate / np.maximum(speed_fd, scale)))
         out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt),
                "deformation": _floor_steps(self.deformation_change,
                                            float(model.book.skips[ADAPTIVE]["deformation_rate_per_s"]) * self.base_dt)}
@@ -305,11 +310,11 @@ def attach(scene, model, simulation) -> None:
     """Give ``simulation`` the adaptive step and ``model`` the thermodynamics coarsening
     that ``scene.numerics`` asks for (nothing when their factors are 1)."""
     num = scene.numerics
-    if num.dt_max_factor > 1:
-        simulation.time_stepper = AdaptiveSteps(num.dt_max_factor, num.dt_cfl, num.dt_forcing_change,
+    if num.step_factor_cap() > 1:
+        simulation.time_stepper = AdaptiveSteps(num.step_factor_cap(), num.dt_cfl, num.dt_forcing_change,
                                                 num.dt_response, num.dt_dynamics, num.dt_deformation_change)
         model.book.skips.setdefault(ADAPTIVE, simulation.time_stepper.describe())
-    if num.thermo_max_coarsening > 1 and model.thermo is not None:
-        model.thermo_coarsening = ThermoCoarsening(num.thermo_max_coarsening, num.thermo_thickness_change,
+    if num.coarsening_cap() > 1 and model.thermo is not None:
+        model.thermo_coarsening = ThermoCoarsening(num.coarsening_cap(), num.thermo_thickness_change,
                                                    num.thermo_temperature_change_k, num.dt_thermodynamics)
         model.book.skips.setdefault(THERMO, model.thermo_coarsening.describe())

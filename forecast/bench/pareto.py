@@ -54,7 +54,10 @@ class Variant:
 
 
 REFERENCE_SETS = ("numerics.dt_dynamics=10", "numerics.mevp_tolerance=1e-9", "numerics.mevp_max_iterations=5000",
-                  "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer")
+                  "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer",
+                  "numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
+#: the fixed-step and the adaptive runs of forecast.timestep (docs/bench/adaptive-steps.md)
+FIXED_STEPS = ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
 
 SEED_VARIANTS = (
     Variant("default", ()),
@@ -78,6 +81,8 @@ SEED_VARIANTS = (
     Variant("dt 120 + tol 1e-5", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-5")),
     Variant("dt 120, no gc", ("numerics.dt_dynamics=120", "numerics.gradient_correction=false")),
     Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
+    Variant("fixed dt 60 s", FIXED_STEPS),
+    Variant("adaptive, thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
@@ -85,7 +90,7 @@ SEED_VARIANTS = (
 #: the settings compared over the seed's full 96 h (a reference run there costs about 100 CPU s)
 SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
     "default", "dt 30 s", "dt 120 s", "mEVP tol 1e-5", "mEVP tol 1e-8", "mEVP 50 it", "no gradient corr.",
-    "zero-layer", "free drift", "dt 120 + tol 1e-5"))
+    "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6"))
 
 SCENES = {
     "seed": (ROOT / "samples" / "liaodong_1999" / "scene.toml", ()),
@@ -137,6 +142,9 @@ def _matched_reference(run: dict, ref: dict):
     """Reference end points of the reference particle starting nearest to each particle."""
     lon0, lat0 = run["start"]
     rlon0, rlat0 = ref["start"]
+    if lon0.shape == rlon0.shape and np.array_equal(lon0, rlon0, equal_nan=True) \
+            and np.array_equal(lat0, rlat0, equal_nan=True):
+        return ref["end"]   # the same seeding: each particle's reference is itself (no N^2 search)
     ok = np.isfinite(rlon0) & np.isfinite(rlat0)
     candidates = np.flatnonzero(ok)
     nearest = np.empty(lon0.size, dtype=np.int64)

@@ -21,6 +21,7 @@ from .test_pipeline import write_atmosphere, write_scene_folder
 
 RUN = ["duration_hours=2", "output.checkpoint_interval_hours=0", 'output.products=["particles.nc", "fields.nc"]']
 ADAPT = ["numerics.dt_max_factor=10", "numerics.thermo_max_coarsening=6"]
+FIXED = ["numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1"]
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +34,7 @@ def runs(inputs_dir, tmp_path_factory):
     """The test scene (viscous-plastic, thermodynamics, M2 tide, steady wind) over 2 h at
     fixed dt 60 s and adaptive."""
     out = tmp_path_factory.mktemp("runs")
-    for name, sets in (("fixed", []), ("adaptive", ADAPT)):
+    for name, sets in (("fixed", FIXED), ("adaptive", ADAPT)):
         run_forecast(load_scene(inputs_dir / "scene.toml", RUN + sets), out / name)
     return out
 
@@ -211,3 +212,26 @@ def test_restart_with_adaptive_steps_is_bit_identical(inputs_dir, runs, tmp_path
         assert set(a.variables) == set(b.variables)
         for name in a.variables:
             np.testing.assert_array_equal(a[name][:], b[name][:])
+
+
+def test_fast_deformation_keeps_the_base_step(inputs_dir):
+    """A step whose particles changed concentration by 1 % bounds the next step to
+    eps_D / (0.01 / k' dt_0) base steps."""
+    model, simulation = _model(inputs_dir, *ADAPT)
+    stepper = simulation.time_stepper
+    model.book.skips[ADAPTIVE]["last_factor"] = 8
+    a = model.state.concentration[model.state.alive]
+    h = model.state.floe_thickness[model.state.alive]
+    stepper.after(model.book, 2, 1, (a, h), (a * 1.01, h))
+    rate = model.book.skips[ADAPTIVE]["deformation_rate_per_s"]
+    assert rate == pytest.approx(0.01 / 120.0)
+    model.book.skips[ADAPTIVE]["last_factor"] = 8
+    assert simulation.time_stepper.choose(model, 0, 10) == 1      # 0.002 / (0.01 / 2) < 1 base step
+    assert model.book.skips[ADAPTIVE]["limited_by"]["deformation"] == 1
+
+
+def test_default_factor_is_capped_at_an_hour(inputs_dir):
+    """The default factor (10) applies to any dt_dynamics: capped at 3600 s, not refused."""
+    scene = load_scene(inputs_dir / "scene.toml", ["numerics.dt_dynamics=900", "numerics.dt_thermodynamics=1800"])
+    assert scene.numerics.dt_max_factor == 10 and scene.numerics.step_factor_cap() == 4   # 3600 s / 900 s
+    assert load_scene(inputs_dir / "scene.toml").numerics.step_factor_cap() == 10
