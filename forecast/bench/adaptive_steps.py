@@ -24,20 +24,22 @@ from .pareto import REFERENCE_SETS, SCENES, errors, run_variant
 
 FIXED = ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
 
+def _adaptive(forcing: float, deformation: float, coarsening: int = 1, factor: int = 10) -> tuple[str, ...]:
+    return (f"numerics.dt_max_factor={factor}", f"numerics.dt_forcing_change={forcing:g}",
+            f"numerics.dt_deformation_change={deformation:g}", f"numerics.thermo_max_coarsening={coarsening}")
+
+
+#: the final sweep of docs/bench/adaptive-steps.md (the default is eps_F 0.04, eps_D 0.001)
 SEED_VARIANTS = (
     ("fixed dt 60 s", FIXED),
-    ("adaptive k<=10, eps 0.05", ("numerics.dt_max_factor=10", "numerics.thermo_max_coarsening=1")),
-    ("adaptive k<=10, eps 0.02", ("numerics.dt_max_factor=10", "numerics.dt_forcing_change=0.02",
-                                  "numerics.thermo_max_coarsening=1")),
-    ("adaptive k<=10, eps 0.1", ("numerics.dt_max_factor=10", "numerics.dt_forcing_change=0.1",
-                                 "numerics.thermo_max_coarsening=1")),
-    ("adaptive k<=10, eps 0.05, tau 1", ("numerics.dt_max_factor=10", "numerics.dt_response=1",
-                                         "numerics.thermo_max_coarsening=1")),
-    ("adaptive k<=5, eps 0.05", ("numerics.dt_max_factor=5", "numerics.thermo_max_coarsening=1")),
-    ("thermo coarsening x6", ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=6")),
-    ("thermo coarsening x6, eps_h 0.01", ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=6",
-                                          "numerics.thermo_thickness_change=0.01")),
-    ("both", ("numerics.dt_max_factor=10", "numerics.thermo_max_coarsening=6")),
+    ("eps_F 0.03, eps_D 0.001", _adaptive(0.03, 0.001)),
+    ("default (eps_F 0.04, eps_D 0.001)", ()),
+    ("eps_F 0.05, eps_D 0.001", _adaptive(0.05, 0.001)),
+    ("eps_F 0.05, eps_D 0.002", _adaptive(0.05, 0.002)),
+    ("eps_F 0.1, eps_D 0.001", _adaptive(0.1, 0.001)),
+    ("default, drag response tau 1", ("numerics.dt_response=1",)),
+    ("default + thermo coarsening x6", ("numerics.thermo_max_coarsening=6",)),
+    ("fixed dt + thermo coarsening x6", ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=6")),
 )
 REFERENCE = REFERENCE_SETS + FIXED
 
@@ -81,7 +83,7 @@ def seed_sweep(hours: float, variants=SEED_VARIANTS) -> dict:
 
 
 def bohai_pair(hours: float, adaptive: tuple[str, ...]) -> dict:
-    """The Bohai storm adaptive against fixed dt 60 s over ``hours``."""
+    """The Bohai storm with ``adaptive`` overrides (none: the defaults) against fixed dt 60 s over ``hours``."""
     scene = SCENES["bohai"][0]
     with tempfile.TemporaryDirectory(prefix="icedrift-adaptive-bohai-") as tmp:
         fixed = run_variant(scene, FIXED, hours, Path(tmp) / "fixed")
@@ -95,5 +97,4 @@ def bohai_pair(hours: float, adaptive: tuple[str, ...]) -> dict:
 def adaptive_steps_benchmark(quick: bool) -> dict:
     if quick:
         return {"seed": seed_sweep(6.0)}
-    return {"seed": seed_sweep(96.0),
-            "bohai": bohai_pair(1.0, ("numerics.dt_max_factor=10", "numerics.thermo_max_coarsening=6"))}
+    return {"seed": seed_sweep(96.0), "bohai": bohai_pair(1.0, ())}

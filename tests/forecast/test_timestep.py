@@ -17,7 +17,7 @@ from forecast.scene import load_scene
 from forecast.simulation import Bookkeeping, Simulation, build_model
 from forecast.timestep import ADAPTIVE, THERMO, AdaptiveSteps, ThermoCoarsening, attach
 
-from .test_pipeline import write_atmosphere, write_scene_folder
+from .test_pipeline import write_scene_folder
 
 RUN = ["duration_hours=2", "output.checkpoint_interval_hours=0", 'output.products=["particles.nc", "fields.nc"]']
 ADAPT = ["numerics.dt_max_factor=10", "numerics.thermo_max_coarsening=6"]
