@@ -47,6 +47,8 @@ multiples of it. Each dynamics step is k dt_0 with the integer
       d = max_particles max(|dA| / max(A, A_FLOOR), |dh| / max(h, H_FLOOR)) / (k' dt_0)     (1/s)
       k_deformation = floor(eps_D / (d dt_0)),    eps_D = ``numerics.dt_deformation_change`` (default 0.001)
 
+  (1 for the first step, which has no rate yet);
+
 - mEVP convergence (d): a step that the splitter of forecast.skips had to redo as 2^j
   substeps sets k_ceiling = max(1, k / 2^j); the ceiling doubles again after every step
   that converges.
@@ -121,7 +123,7 @@ class AdaptiveSteps:
     def describe(self) -> dict:
         return {"max_factor": self.max_factor, "cfl": self.cfl, "forcing_change": self.forcing_change,
                 "response": self.response, "deformation_change": self.deformation_change,
-                "base_dt_s": self.base_dt, "deformation_rate_per_s": 0.0, "largest_deformation_rate_per_s": 0.0,
+                "base_dt_s": self.base_dt, "deformation_rate_per_s": -1.0, "largest_deformation_rate_per_s": 0.0,
                 "steps": 0, "base_steps": 0, "largest_factor": 1, "factor_counts": {},
                 "limited_by": {name: 0 for name in LIMITS}, "last_factor": 1, "ceiling": self.max_factor}
 
@@ -162,9 +164,12 @@ class AdaptiveSteps:
         speed_fd = np.hypot(fd0[0], fd0[1])
         scale = max(float(np.sqrt(np.mean(speed_fd ** 2))), U_FLOOR)
         relative = float(np.max(rate / np.maximum(speed_fd, scale)))
+        deformation = float(model.book.skips[ADAPTIVE]["deformation_rate_per_s"])
         out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt),
-               "deformation": _floor_steps(self.deformation_change,
-                                           float(model.book.skips[ADAPTIVE]["deformation_rate_per_s"]) * self.base_dt)}
+               # before the first step there is no rate: that step is dt_0 (the spin-up
+               # from the initial velocities is when the ice changes fastest)
+               "deformation": 1 if deformation < 0 else _floor_steps(self.deformation_change,
+                                                                      deformation * self.base_dt)}
         speed = np.maximum(np.hypot(st.u[alive], st.v[alive]), speed_fd)
         out["cfl"] = _floor_steps(self.cfl, float(np.max(speed / st.smoothing_length[alive])) * self.base_dt)
         if self.response > 0:

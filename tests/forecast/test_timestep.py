@@ -92,7 +92,9 @@ def _model(folder, *sets):
 def test_high_cfl_keeps_the_base_step(inputs_dir):
     model, simulation = _model(inputs_dir, *ADAPT)
     stepper = simulation.time_stepper
-    assert stepper.choose(model, 0, 10) <= 2            # the first step: at most twice k = 1
+    assert stepper.choose(model, 0, 10) == 1            # the first step: no deformation rate yet
+    assert model.book.skips[ADAPTIVE]["limited_by"]["deformation"] == 1
+    model.book.skips[ADAPTIVE]["deformation_rate_per_s"] = 0.0   # as if the ice had not deformed
     model.book.skips[ADAPTIVE]["last_factor"] = 8       # as if the run had reached k = 8
     quiet = stepper.choose(model, 0, 10)
     assert quiet > 1
