@@ -54,7 +54,8 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   that converges.
 
 With k = 1 the run is the fixed-step run; the decision costs two forcing samples per
-dynamics step (positions, wind and water at t and t + T).
+dynamics step (positions, wind and water at t and t + T), taken only when the bounds
+that need no forcing (cap, room, growth, mEVP, deformation) allow k > 1.
 
 **Thermodynamics coarsening** (:class:`ThermoCoarsening`). At each thermodynamic time
 (every ``numerics.dt_thermodynamics`` = dt_T) the column step is deferred when the last
@@ -137,8 +138,13 @@ class AdaptiveSteps:
         rec = self.record(model.book)
         bounds = {"cap": self.max_factor, "room": max(1, int(room)), "growth": 2 * int(rec["last_factor"]),
                   "mevp": int(rec["ceiling"])}
+        deformation = float(rec["deformation_rate_per_s"])
+        # before the first step there is no rate: that step is dt_0 (the spin-up from the
+        # initial velocities is when the ice changes fastest)
+        bounds["deformation"] = 1 if deformation < 0 else _floor_steps(self.deformation_change,
+                                                                        deformation * self.base_dt)
         window = min(bounds.values())
-        if window > 1:
+        if window > 1:   # the bounds that sample the forcing only when the cheap ones leave room
             bounds.update(self._physical_bounds(model, iteration, window))
         k = max(1, min(bounds.values()))
         limit = min(bounds, key=lambda name: (bounds[name], LIMITS.index(name)))
@@ -164,12 +170,7 @@ class AdaptiveSteps:
         speed_fd = np.hypot(fd0[0], fd0[1])
         scale = max(float(np.sqrt(np.mean(speed_fd ** 2))), U_FLOOR)
         relative = float(np.max(rate / np.maximum(speed_fd, scale)))
-        deformation = float(model.book.skips[ADAPTIVE]["deformation_rate_per_s"])
-        out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt),
-               # before the first step there is no rate: that step is dt_0 (the spin-up
-               # from the initial velocities is when the ice changes fastest)
-               "deformation": 1 if deformation < 0 else _floor_steps(self.deformation_change,
-                                                                      deformation * self.base_dt)}
+        out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt)}
         speed = np.maximum(np.hypot(st.u[alive], st.v[alive]), speed_fd)
         out["cfl"] = _floor_steps(self.cfl, float(np.max(speed / st.smoothing_length[alive])) * self.base_dt)
         if self.response > 0:

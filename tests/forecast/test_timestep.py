@@ -107,7 +107,7 @@ def test_high_cfl_keeps_the_base_step(inputs_dir):
     assert model.book.skips[ADAPTIVE]["limited_by"]["cfl"] == 1
 
 
-def test_fast_changing_wind_keeps_the_base_step(tmp_path):
+def test_fast_changing_wind_keeps_the_base_step(runs, tmp_path):
     """A wind that reverses between +-20 m/s every hour changes the free-drift velocity by
     about 0.03 of itself per minute: k stays at 1 or 2 for eps 0.05."""
     folder = write_scene_folder(tmp_path)
@@ -135,8 +135,9 @@ def test_fast_changing_wind_keeps_the_base_step(tmp_path):
                  tmp_path / "out")
     rec = _skips(tmp_path / "out")[ADAPTIVE]
     assert rec["largest_factor"] <= 2
-    assert rec["limited_by"]["forcing"] >= rec["steps"] - rec["limited_by"]["growth"] - rec["limited_by"]["room"]
     assert rec["limited_by"]["forcing"] > rec["steps"] // 2
+    steady = _skips(runs / "adaptive")[ADAPTIVE]   # the same scene under its steady wind
+    assert rec["steps"] > steady["steps"] and steady["largest_factor"] > 2
 
 
 def test_large_column_changes_are_not_deferred(inputs_dir, tmp_path):
