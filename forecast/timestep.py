@@ -21,9 +21,9 @@ multiples of it. Each dynamics step is k dt_0 with the integer
 
   half the solver's own limit (``DynamicsModel.max_cfl`` = 0.5, above which it splits a
   step into substeps, which would make the long step pointless);
-- forcing time scale (b): the free-drift velocity u_fd = U_w + alpha W (Leppaeranta 2011,
-  eq. 5.24 without Coriolis; alpha = sqrt(rho_a C_a / (rho_w C_w)), the Nansen number,
-  about 0.017) is the velocity the forcing asks of the ice. Its change over the candidate
+- forcing time scale (b): the free-drift velocity u_fd = U_w + alpha W (free drift
+  without Coriolis, Leppaeranta 2011, The Drift of Sea Ice, 2nd ed.; alpha = sqrt(rho_a
+  C_a / (rho_w C_w)), the Nansen number, about 0.017 with the default drags) is the velocity the forcing asks of the ice. Its change over the candidate
   window T = K dt_0 is sampled from the readers at both ends, and the water's exact time
   rate (``Environment.water_velocity``: tidal harmonics, ocean slices) at its start:
 
@@ -73,7 +73,8 @@ and a step is deferred when, over the pending time P after deferring (P = m dt_T
 
 eps_h = ``numerics.thermo_thickness_change`` (default 0.002), eps_T =
 ``numerics.thermo_temperature_change_k`` (default 0.5 K), M =
-``numerics.thermo_max_coarsening`` (1: never deferred). A column step always runs at an
+``numerics.thermo_max_coarsening`` (default 1: never deferred; docs/bench/adaptive-steps.md
+measures no speed gained on the seed case). A column step always runs at an
 output time (products carry the thermodynamics up to their time) and at the end of the
 run, and the first column step always runs (no rates yet).
 """
