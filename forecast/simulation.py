@@ -114,6 +114,8 @@ class Bookkeeping:
     largest_split: int = 1
     substeps_run: int = 0
     discarded_iterations: int = 0      # mEVP iterations of the undone attempts
+    mevp_active_particle_steps: int = 0    # particle-substeps iterated by mEVP
+    mevp_inactive_particle_steps: int = 0  # particle-substeps its active set left at free drift
 
     def warn(self, message: str) -> None:
         self.warnings[message] = self.warnings.get(message, 0) + 1
@@ -386,6 +388,8 @@ class ForecastModel:
         residual = getattr(diag, "residual", None)
         if residual is not None and np.isfinite(residual):
             book.max_residual = max(book.max_residual, float(residual))
+        book.mevp_active_particle_steps += int(getattr(diag, "mevp_active", 0) or 0)
+        book.mevp_inactive_particle_steps += int(getattr(diag, "mevp_inactive", 0) or 0)
         cfl = getattr(diag, "cfl", None)
         if cfl is not None and np.isfinite(cfl):
             book.max_cfl = max(book.max_cfl, float(cfl))

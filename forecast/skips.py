@@ -143,6 +143,18 @@ def dynamic_records(book) -> dict:
             "adapted_steps": book.split_steps, "largest_split": book.largest_split,
             "substeps_run": book.substeps_run, "discarded_iterations": book.discarded_iterations,
             "still_above_after_finest_split": book.split_unresolved}
+    active_set = book.skips.get("mevp_active_set")
+    if active_set is not None and "bound_m_s" in active_set:
+        iterated, left = book.mevp_active_particle_steps, book.mevp_inactive_particle_steps
+        out["mevp_active_set"] = {
+            "bound_m_s": active_set["bound_m_s"],
+            "status": "applied" if left else "not applied",
+            "reason": ("inside each mEVP solve, particles whose internal stress can change their velocity by at "
+                       f"most {active_set['bound_m_s']:g} m/s (dt sum_j |grad W_kj| max(m) (c_e P / M^2), "
+                       "solver.rheology.viscous_plastic.stress_speed_bounds) take the free-drift velocity instead "
+                       "of pseudo-iterations"),
+            "iterated_particle_steps": int(iterated), "free_drift_particle_steps": int(left),
+            "free_drift_fraction": float(left / (iterated + left)) if iterated + left else 0.0}
     from forecast.timestep import records
 
     out.update(records(book))
@@ -171,6 +183,10 @@ def static_records(scene, inputs, dynamics) -> dict:
             "dropped_peak_m_s": {k: float(v) for k, v in dropped.items()},
             "reason": "constituents whose largest current amplitude inside the box is below the reader's threshold "
                       "(forecast.readers.tidal.DEFAULT_MIN_AMPLITUDE) are not summed"}
+    rheology = getattr(dynamics, "rheology", None)
+    if getattr(rheology, "needs_stress", False) and hasattr(rheology, "active_set_bound"):
+        bound = rheology.tolerance if rheology.active_set_bound is None else rheology.active_set_bound
+        out["mevp_active_set"] = {"bound_m_s": float(bound)}
     from forecast.scene import PRODUCT_NAMES
 
     asked = set(scene.output.products)

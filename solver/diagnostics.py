@@ -24,6 +24,8 @@ class StepDiagnostics:
     retired_mass: float = 0.0      # kg carried by them
     limited_count: int = 0         # particles whose velocity into a coast or wall was removed
     neighbour_count: float = 0.0   # mean neighbours per particle
+    mevp_active: int = 0           # particle-substeps iterated by mEVP (its active set)
+    mevp_inactive: int = 0         # particle-substeps left at free drift by the active set
     warnings: list[str] = field(default_factory=list)
 
 

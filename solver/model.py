@@ -588,7 +588,13 @@ class DynamicsModel:
             work.s12[:n] = state.s12[idx]
         history = np.zeros(max(int(getattr(self.rheology, "max_iterations", 1)),
                                int(getattr(self.rheology, "evp_subcycles", 1)), 1))
-        iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
+        if self.needs_stress:
+            stats: dict = {}
+            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history, stats)
+            diag.mevp_active += int(stats.get("active", 0))
+            diag.mevp_inactive += int(stats.get("inactive", 0))
+        else:
+            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
         self.last_residual_history = history[:iterations].copy()
         diag.iterations += iterations
         diag.residual = residual
