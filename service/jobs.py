@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sqlalchemy import select, update
@@ -21,6 +22,8 @@ from service.db import ACTIVE, TERMINAL, Job, utcnow
 
 #: a job claimed this long ago with no worker process recorded is taken as abandoned, s
 CLAIM_GRACE_S = 10.0
+#: how many of the oldest queued jobs claim_next looks through when it passes some over
+CLAIM_SCAN = 200
 
 
 class JobNotFound(LookupError):
@@ -121,10 +124,14 @@ def cancel(sf: sessionmaker, job_id: str) -> Job:
         return job
 
 
-def claim_next(sf: sessionmaker, host: str) -> Claim | None:
-    """Move the oldest queued job to running and return it, or None if there is none."""
+def claim_next(sf: sessionmaker, host: str, accept: Callable[[dict], bool] | None = None) -> Claim | None:
+    """Move the oldest queued job to running and return it, or None if there is none.
+    With ``accept``, jobs whose scene it refuses are passed over (they stay queued)."""
     with sf() as s:
-        for job in s.scalars(select(Job).where(Job.status == "queued").order_by(Job.created).limit(5)):
+        queued = select(Job).where(Job.status == "queued").order_by(Job.created)
+        for job in s.scalars(queued.limit(5 if accept is None else CLAIM_SCAN)):
+            if accept is not None and not accept(dict(job.scene)):
+                continue
             now = utcnow()
             attempt = job.attempts + 1
             res = s.execute(update(Job).where(Job.id == job.id, Job.status == "queued",

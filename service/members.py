@@ -3,7 +3,8 @@
 The worker process of an ensemble job resets the rows when its attempt starts (one
 ``queued`` row per member) and moves each member through ``submitted`` (sent to the
 dask cluster), ``running`` (seen computing on a worker) to ``done`` or ``failed``, from
-forecast.ensemble.run_ensemble's ``on_member`` callback. Every write is fenced by the
+forecast.ensemble.run_ensemble's ``on_member`` callback; an attempt that lost its
+cluster marks the unfinished ones ``failed`` (``fail_unfinished``). Every write is fenced by the
 job's ``(id, attempts)`` while it is running, as in :mod:`service.jobs`: a worker of an
 earlier attempt cannot change them. The status endpoint reads them back.
 """
@@ -50,6 +51,19 @@ def record(sf: sessionmaker, job_id: str, attempt: int, member: int, status: str
                         .values(**values).execution_options(synchronize_session=False))
         s.commit()
         return res.rowcount == 1
+
+
+def fail_unfinished(sf: sessionmaker, job_id: str, attempt: int, error: str) -> int:
+    """Mark every member of the job not yet done or failed as failed with ``error`` (the
+    attempt lost its cluster); returns how many. Fenced like ``record``."""
+    with sf() as s:
+        res = s.execute(update(EnsembleMember)
+                        .where(EnsembleMember.job_id == job_id, EnsembleMember.status.not_in(("done", "failed")),
+                               _ours(job_id, attempt))
+                        .values(status="failed", error=error[:2000], updated=utcnow())
+                        .execution_options(synchronize_session=False))
+        s.commit()
+        return res.rowcount
 
 
 def of_jobs(sf: sessionmaker, job_ids: list[str]) -> dict[str, list[EnsembleMember]]:

@@ -8,8 +8,12 @@ recovers the jobs a crash left ``running``; while it runs it also takes over job
 whose heartbeat has expired (a replica that died).
 
 An ensemble forecast's worker process is a dask client: its members run on the
-service's long-lived ensemble cluster (service.cluster), started the first time an
-ensemble is claimed, or on ICEDRIFT_DASK_SCHEDULER.
+service's long-lived ensemble cluster (service.cluster), or on ICEDRIFT_DASK_SCHEDULER.
+The cluster is started in the background when an ensemble is first due (and again after
+it died); until it answers, queued ensembles stay queued and the pool claims the
+deterministic forecasts behind them, so a cluster start holds up no slot and no other
+job. A worker whose cluster died under it exits with EXIT_CLUSTER_LOST and the job is
+retried like a crash.
 """
 from __future__ import annotations
 
@@ -26,9 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import psutil
+from prometheus_client import Counter
 
 from service import jobs, logs
-from service.cluster import ClusterError, EnsembleCluster
+from service.cluster import EXIT_CLUSTER_LOST, ClusterError, EnsembleCluster
 from service.db import Job
 from service.scenes import is_ensemble
 
@@ -63,6 +68,16 @@ class WorkerPool:
         self._thread: threading.Thread | None = None
         self._last_lease_check = 0.0
         self.cluster = EnsembleCluster(settings)
+        self._scheduler: str | None = None       # the cluster's answer to the latest poll
+        self._cluster_error: str | None = None   # why its latest start failed, for the next ensemble claimed
+        self._cluster_starts = Counter(
+            "icedrift_ensemble_cluster_starts", "Starts of the service's ensemble cluster, by reason (first, restart).",
+            ["reason"], registry=metrics.registry)
+        self._cluster_lost = Counter(
+            "icedrift_ensemble_cluster_lost", "Times the service's ensemble cluster was found gone.",
+            registry=metrics.registry)
+        self._counted_starts = {"first": 0, "restart": 0}
+        self._counted_lost = 0
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -111,7 +126,8 @@ class WorkerPool:
             self._last_lease_check = now
             self.recover(startup=False)
         while len(self.running) < self.settings.max_workers and not self._stop.is_set():
-            claim = jobs.claim_next(self.sf, self.host)
+            claim = jobs.claim_next(self.sf, self.host, accept=self._can_start)
+            self._count_cluster_events()
             if claim is None:
                 break
             self._spawn(claim)
@@ -131,6 +147,29 @@ class WorkerPool:
     def run_dir(self, job_id: str) -> Path:
         return self.settings.runs_dir / job_id
 
+    def _can_start(self, scene: dict) -> bool:
+        """claim_next's filter: a deterministic forecast always; an ensemble once the
+        cluster answers. The poll starts the cluster in the background when it is not
+        running and never waits for it; an ensemble is also taken when the start failed,
+        to be failed with the reason."""
+        if not is_ensemble(scene):
+            return True
+        try:
+            self._scheduler = self.cluster.poll()
+        except ClusterError as exc:
+            self._scheduler, self._cluster_error = None, str(exc)
+            return True
+        return self._scheduler is not None
+
+    def _count_cluster_events(self) -> None:
+        for reason, count in self.cluster.starts.items():
+            if count > self._counted_starts[reason]:
+                self._cluster_starts.labels(reason).inc(count - self._counted_starts[reason])
+                self._counted_starts[reason] = count
+        if self.cluster.lost > self._counted_lost:
+            self._cluster_lost.inc(self.cluster.lost - self._counted_lost)
+            self._counted_lost = self.cluster.lost
+
     def _spawn(self, claim: jobs.Claim) -> None:
         run_dir = self.run_dir(claim.job_id)
         # A retry runs in the same folder: the pipeline clears earlier products and
@@ -138,13 +177,14 @@ class WorkerPool:
         run_dir.mkdir(parents=True, exist_ok=True)
         scheduler = None
         if is_ensemble(claim.scene):
-            try:
-                scheduler = self.cluster.address()
-            except ClusterError as exc:
-                jobs.finish(self.sf, claim.job_id, claim.attempt, "failed", error=str(exc))
-                self.metrics.run_failures.labels("crash").inc()
-                log.error("ensemble cluster not started: %s", exc, extra={"forecast_id": claim.job_id})
+            error, self._cluster_error = self._cluster_error, None
+            if error is not None or self._scheduler is None:
+                error = error or "internal error: an ensemble was claimed without a cluster"
+                jobs.finish(self.sf, claim.job_id, claim.attempt, "failed", error=error)
+                self.metrics.run_failures.labels("cluster").inc()
+                log.error("ensemble cluster not started: %s", error, extra={"forecast_id": claim.job_id})
                 return
+            scheduler = self._scheduler
         config = {
             "job_id": claim.job_id, "attempt": claim.attempt, "run_dir": str(run_dir),
             "data_dir": str(self.settings.data_dir), "database_url": self.settings.database_url,
@@ -196,10 +236,15 @@ class WorkerPool:
                             error=f"the run exceeded ICEDRIFT_RUN_TIMEOUT_S = {self.settings.run_timeout_s:g} s")
                 self.metrics.run_failures.labels("timeout").inc()
             elif code != 0 and run.reason is None:
-                status = jobs.crashed(self.sf, job_id, run.attempt, f"the worker process died (exit code {code})",
-                                      self.settings.max_attempts)
+                lost = code == EXIT_CLUSTER_LOST
+                reason = ("the ensemble cluster stopped during the run" if lost
+                          else f"the worker process died (exit code {code})")
+                status = jobs.crashed(self.sf, job_id, run.attempt, reason, self.settings.max_attempts)
                 if status == "failed":
-                    self.metrics.run_failures.labels("crash").inc()
+                    self.metrics.run_failures.labels("cluster" if lost else "crash").inc()
+                if lost:
+                    self.cluster.check()
+                    self._count_cluster_events()
                 log.warning("worker crashed: %s", status, extra={**extra, "status": status})
                 if status == "queued":
                     continue

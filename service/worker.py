@@ -8,7 +8,9 @@ thread records progress every ``heartbeat_s`` and turns cancellation (the job le
 A scene with an ``[ensemble]`` table runs as an ensemble (forecast.ensemble.run_ensemble)
 on the dask scheduler the pool gives in the configuration (``dask_scheduler``); each
 member's state goes to the job store as it changes (service.members), and cancellation
-cancels the members on the cluster.
+cancels the members on the cluster. An ensemble that fails while its scheduler no
+longer answers (the cluster process died) marks its unfinished members failed and exits
+with service.cluster.EXIT_CLUSTER_LOST.
 
 Exit status 0 means the outcome is in the database; anything else is a crash, which
 the pool handles with its retry policy.
@@ -26,6 +28,7 @@ from pathlib import Path
 
 from forecast.errors import Cancelled, UserError
 from service import jobs, logs, members
+from service.cluster import EXIT_CLUSTER_LOST, reachable
 from service.db import init_db, make_engine
 
 log = logging.getLogger("icedrift.worker")
@@ -99,6 +102,10 @@ def _prepare_map_page(run_dir: Path, scene, extra: dict) -> None:
         log.warning("map page data not prepared", exc_info=True, extra=extra)
 
 
+class ClusterLost(Exception):
+    """The ensemble's dask scheduler stopped answering during the run."""
+
+
 class MemberLog:
     """on_member callback of forecast.ensemble.run_ensemble: each member's state into the
     job store (service.members), fenced by the attempt."""
@@ -129,9 +136,19 @@ def _run(job, config: dict, sf, attempt: int, beat: Heartbeat, extra: dict) -> s
     from forecast.ensemble.runner import run_ensemble
 
     members.reset(sf, job.id, attempt, ensemble.members)
-    result = run_ensemble(scene, ensemble, Path(config["run_dir"]), scheduler=config.get("dask_scheduler"),
-                          progress=beat.progress, cancel=beat.stop.is_set,
-                          on_member=MemberLog(sf, job.id, attempt))
+    scheduler = config.get("dask_scheduler")
+    try:
+        result = run_ensemble(scene, ensemble, Path(config["run_dir"]), scheduler=scheduler,
+                              progress=beat.progress, cancel=beat.stop.is_set,
+                              on_member=MemberLog(sf, job.id, attempt))
+    except Cancelled:
+        raise
+    except Exception as exc:
+        # dask reports a lost scheduler in several ways (futures cancelled for
+        # "scheduler-connection-lost", closed comms, a refused connect): ask the address
+        if scheduler and not reachable(scheduler):
+            raise ClusterLost(f"the dask scheduler {scheduler} stopped answering ({type(exc).__name__})") from exc
+        raise
     warned = sum(1 for m in result.record["members"] if m["warnings"])
     return (f"done, {ensemble.members} members on {result.record['cluster']['worker_processes_used']} "
             f"worker process(es), {warned} member(s) with warnings")
@@ -150,6 +167,11 @@ def run_job(config: dict) -> int:
     log.info("run started", extra=extra)
     try:
         done_message = _run(job, config, sf, attempt, beat, extra)
+    except ClusterLost as exc:
+        beat.done.set()
+        members.fail_unfinished(sf, job_id, attempt, str(exc))
+        log.warning("ensemble cluster lost: %s", exc, extra=extra)
+        return EXIT_CLUSTER_LOST
     except Cancelled:
         beat.done.set()
         if beat.parent_gone:

@@ -60,3 +60,18 @@ def test_retention_removes_member_rows(tmp_path):
     assert jobs.expired(sf, older_than_days=14) == [claim.job_id]
     with sf() as s:
         assert s.query(EnsembleMember).count() == 0
+
+
+def test_unfinished_members_fail_when_the_cluster_is_lost(tmp_path):
+    sf = _store(tmp_path)
+    claim = _running(sf)
+    members.reset(sf, claim.job_id, claim.attempt, 4)
+    members.record(sf, claim.job_id, claim.attempt, 0, "done", {"wall_s": 1.0, "host": "h"})
+    members.record(sf, claim.job_id, claim.attempt, 1, "failed", {"error": "member error"})
+    members.record(sf, claim.job_id, claim.attempt, 2, "running", {})
+    assert members.fail_unfinished(sf, claim.job_id, claim.attempt - 1, "lost") == 0   # not the attempt's
+    assert members.fail_unfinished(sf, claim.job_id, claim.attempt, "the dask scheduler stopped answering") == 2
+    rows = members.of_jobs(sf, [claim.job_id])[claim.job_id]
+    assert [(r.status, r.error) for r in rows] == [
+        ("done", None), ("failed", "member error"),
+        ("failed", "the dask scheduler stopped answering"), ("failed", "the dask scheduler stopped answering")]
