@@ -4,9 +4,16 @@ Why one cluster for the service, not one per forecast: a fresh worker process sp
 about 10 s (on the 2-core development machine, loaded) importing and loading numba's
 cached kernels before its first member (docs/bench/ensemble.md), which one cluster per
 job would pay again for every forecast. So the worker pool (service.queue) starts one
-cluster the first time an ensemble forecast is claimed and keeps it until the service
-stops; every ensemble job's worker process connects to it as a client
+cluster when the first ensemble forecast is due and keeps it until the service stops;
+every ensemble job's worker process connects to it as a client
 (forecast.ensemble.run_ensemble with its address). Deterministic forecasts never start it.
+
+The start does not block the pool: ``EnsembleCluster.poll`` starts the process from a
+thread of its own and answers None until the scheduler address is read, and the pool
+leaves ensembles queued meanwhile. Each poll also checks that the running cluster is
+still there (its process alive, its scheduler port open); one found gone is counted in
+``lost``, stopped, and a new one started. A worker process whose scheduler stopped
+answering mid-run exits with ``EXIT_CLUSTER_LOST`` (service.worker).
 
 The cluster runs in its own process, ``python -m service.cluster`` (configuration as
 JSON on stdin, the scheduler address as the first line of stdout), so that the dask

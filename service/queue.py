@@ -154,6 +154,8 @@ class WorkerPool:
         to be failed with the reason."""
         if not is_ensemble(scene):
             return True
+        if self._stop.is_set():
+            return False
         try:
             self._scheduler = self.cluster.poll()
         except ClusterError as exc:
