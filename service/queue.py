@@ -68,8 +68,8 @@ class WorkerPool:
         self._thread: threading.Thread | None = None
         self._last_lease_check = 0.0
         self.cluster = EnsembleCluster(settings)
-        self._scheduler: str | None = None       # the cluster's answer to the latest poll
-        self._cluster_error: str | None = None   # why its latest start failed, for the next ensemble claimed
+        self._scheduler: str | None = None       # the cluster's answer for the scene claim_next last looked at
+        self._cluster_error: str | None = None   # or why the cluster's latest start failed
         self._cluster_starts = Counter(
             "icedrift_ensemble_cluster_starts", "Starts of the service's ensemble cluster, by reason (first, restart).",
             ["reason"], registry=metrics.registry)
@@ -152,6 +152,7 @@ class WorkerPool:
         cluster answers. The poll starts the cluster in the background when it is not
         running and never waits for it; an ensemble is also taken when the start failed,
         to be failed with the reason."""
+        self._scheduler, self._cluster_error = None, None   # this scene's answer only
         if not is_ensemble(scene):
             return True
         if self._stop.is_set():
@@ -159,7 +160,7 @@ class WorkerPool:
         try:
             self._scheduler = self.cluster.poll()
         except ClusterError as exc:
-            self._scheduler, self._cluster_error = None, str(exc)
+            self._cluster_error = str(exc)
             return True
         return self._scheduler is not None
 
