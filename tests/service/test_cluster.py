@@ -170,3 +170,47 @@ def test_cluster_killed_during_a_run_retries_then_fails_the_job(server):
     assert metric(server, 'icedrift_ensemble_cluster_starts_total{reason="restart"}') == 2
     assert metric(server, 'icedrift_run_failures_total{reason="cluster"}') == 1
     assert client.get("/healthz").status_code == 200
+
+
+def test_a_cluster_that_does_not_start_fails_the_ensembles_only(tmp_path):
+    """In-process pool on a real SQLite file: a cluster start that times out fails the
+    oldest ensemble with the reason, the next ensemble tries a new start, and a
+    deterministic forecast queued between them is claimed during the first start."""
+    from forecast.bench.service_inputs import scene, write_inputs
+    from service.metrics import Metrics
+    from service.queue import WorkerPool
+    from service.scenes import accept
+    from service.settings import Settings
+
+    write_inputs(tmp_path / "data")
+    settings = Settings(data_dir=tmp_path / "data", state_dir=tmp_path / "state", heartbeat_s=0.2,
+                        worker_poll_s=0.1, ensemble_workers=1)
+    settings.prepare()
+    sf = init_db(make_engine(settings.database_url))
+    metrics = Metrics()
+    metrics.bind(sf)
+    pool = WorkerPool(settings, sf, metrics)
+    pool.cluster.start_timeout_s = 0.05
+    first, _ = jobs.submit(sf, {"name": "e1", "ensemble": {"members": 2}}, "digest-e1", "e1")
+    _, canonical, digest = accept(scene(name="single", duration_hours=1.0), settings)
+    single, _ = jobs.submit(sf, canonical, digest, "single")
+    second, _ = jobs.submit(sf, {"name": "e2", "ensemble": {"members": 2}}, "digest-e2", "e2")
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and jobs.get(sf, second.id).status != "failed":
+            pool.tick()
+            time.sleep(0.05)
+        failed = [jobs.get(sf, job.id) for job in (first, second)]
+        for job in failed:
+            assert job.status == "failed" and job.error == "the ensemble cluster did not start within 0.05 s", job.error
+        # claimed while the first start was under way (one slot: the failures waited for it to free)
+        assert jobs.get(sf, single.id).started <= failed[0].finished
+        assert jobs.get(sf, single.id).status in ("running", "succeeded")
+        assert pool.cluster.starts == {"first": 1, "restart": 1} and pool.cluster.process is None
+        sample = metrics.registry.get_sample_value
+        assert sample("icedrift_run_failures_total", {"reason": "cluster"}) == 2
+        assert sample("icedrift_ensemble_cluster_starts_total", {"reason": "restart"}) == 1
+        service = psutil.Process()
+        assert not [p for p in service.children(recursive=True) if "service.cluster" in " ".join(p.cmdline())]
+    finally:
+        pool.stop()
