@@ -5,7 +5,8 @@ process worker). The cluster process is held (SIGSTOP) while it starts and kille
 (SIGKILL) on its own, the service left running.
 
 Tests in order, sharing the server: the cluster's first start, then its death between
-jobs, then its death during a run.
+jobs, then its death during a run. Around them, without the server: the store's claim
+filter, and an in-process pool whose cluster start times out.
 """
 from __future__ import annotations
 
