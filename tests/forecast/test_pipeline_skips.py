@@ -123,3 +123,16 @@ def test_run_json_records_the_skips(inputs_dir, tmp_path):
     assert skips["products"]["status"] == "applied" and "report.html" not in skips["products"]["asked"]
     assert skips["retired_particles"]["status"] == "not applied"
     assert skips["tidal_constituents"]["status"] == "not applied"  # every test constituent is above 1 mm/s
+
+
+def test_mevp_active_set_is_counted_for_run_json(inputs_dir):
+    """The per-particle active set inside mEVP (solver.rheology.viscous_plastic) is
+    counted per particle-step: all of it left at free drift when the ice has almost no
+    strength (with the scene-level switch off, so mEVP runs), none of it when strong."""
+    weak, _ = _run(inputs_dir, "physics.ice_strength=1e-6", "numerics.free_drift_below_m_s=0", steps=3)
+    record = weak.book.as_dict()["skips"]["mevp_active_set"]
+    assert record["status"] == "applied" and record["bound_m_s"] == 1e-6   # the mEVP tolerance
+    assert record["free_drift_particle_steps"] > 0 and record["free_drift_fraction"] == 1.0
+    strong, _ = _run(inputs_dir, steps=3)
+    record = strong.book.as_dict()["skips"]["mevp_active_set"]
+    assert record["status"] == "not applied" and record["iterated_particle_steps"] == 3 * strong.state.n_alive
