@@ -2,8 +2,10 @@
 
 - :class:`ForecastModel` holds the particle state and the physics: the dynamics model,
   the column thermodynamics (or None) and the environment that serves the forcing.
-  ``step(dt)`` advances one dynamics step and, every ``thermo_every`` steps, one
-  thermodynamic step.
+  ``step(iteration, dt, steps)`` advances one dynamics step of ``steps`` base steps
+  (the adaptive step of forecast.timestep) and, at every ``thermo_every``-th base step,
+  one thermodynamic step (which forecast.timestep may defer and then integrate in one
+  longer step).
 - :class:`Simulation` holds dt, the stop iteration, and the ordered writers with
   their schedules. ``run()`` is short: step, then write whatever is due.
 
