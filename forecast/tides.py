@@ -24,13 +24,15 @@ bit as one call per hour: tests/forecast/test_tides.py).
 What pyTMD gives (the canonical constituent names, their angular speeds and the blocks
 of ``R_c``) is kept on disk in the cache folder (``$ICEDRIFT_CACHE_DIR``, else
 ``~/.cache/icedrift``, under ``tides/``), keyed by pyTMD's version, the corrections
-variant and the constituents, because importing pyTMD costs 0.6-0.8 s of a run (it
+variant, the hour and block lengths and the constituents, because importing pyTMD costs 0.6-0.8 s of a run (it
 pulls in timescale's Earth-orientation tables, pint and scipy.interpolate); a run that
 finds its tables there does not import pyTMD. The tables are pyTMD's own float64
 values, stored without conversion (npz), so a run gives the same numbers with or
-without them; an unreadable file is recomputed and rewritten.
+without them; a file that cannot be read or does not hold arrays of the expected names
+and shapes (truncated, corrupt, written by other code) is recomputed with pyTMD and
+rewritten, with a warning naming it.
 
-Between wholehour: tests/forecast/test_tides.py); in between, the fast rotation is exact and the slow nodal part is interpolated
+Between whole hours the fast rotation is exact and the slow nodal part is interpolated
 linearly: ``R(t) = [S_a + w (S_b - S_a)] exp(i omega (t - t_a))`` with ``S_a = R(t_a)``,
 ``S_b = R(t_b) exp(-i omega (t_b - t_a))`` and ``w = (t - t_a) / (t_b - t_a)``. The
 nodal part drifts by at most 1.2e-5 rad an hour (K2, u = -17.7 deg sin N), so the
@@ -110,7 +112,8 @@ def canonical_constituents(names) -> tuple[str, ...]:
     """:func:`parse_constituent` of each name, from the on-disk tables when they hold
     this list (module docstring); ValueError naming the first unknown constituent."""
     names = [str(n) for n in names]
-    table = _tables("names", names, lambda: {"names": np.array([parse_constituent(n) for n in names], dtype=str)})
+    table = _tables("names", names, lambda: {"names": np.array([parse_constituent(n) for n in names], dtype=str)},
+                    {"names": (len(names),)})
     return tuple(str(n) for n in table["names"])
 
 
@@ -136,29 +139,33 @@ def reference_block(constituents, block: int) -> np.ndarray:
         f, u, greenwich = nodal_arguments((slots * REFERENCE_INTERVAL_S).astype("datetime64[s]"), constituents)
         return {"rotor": f * np.exp(1j * (greenwich + u))}
 
-    return _tables("rotor", [list(constituents), int(block)], compute)["rotor"]
+    return _tables("rotor", [list(constituents), int(block)], compute,
+                   {"rotor": (REFERENCE_BLOCK, len(constituents))})["rotor"]
 
 
 def cached_angular_speeds(constituents) -> np.ndarray:
     """:func:`angular_speeds`, from the on-disk tables when they hold these constituents."""
-    return _tables("omega", list(constituents), lambda: {"omega": angular_speeds(constituents)})["omega"]
+    return _tables("omega", list(constituents), lambda: {"omega": angular_speeds(constituents)},
+                   {"omega": (len(constituents),)})["omega"]
 
 
 #: tables read or computed in this process, by file name
 _TABLES: dict[str, dict[str, np.ndarray]] = {}
 
 
-def _tables(kind: str, key, compute) -> dict[str, np.ndarray]:
+def _tables(kind: str, key, compute, shapes: dict[str, tuple]) -> dict[str, np.ndarray]:
     """The arrays of table ``kind`` for ``key`` (JSON-serialisable): from this process,
-    else from ``<cache>/tides/<kind>-<digest>.npz``, else ``compute()`` (which calls
-    pyTMD), written there atomically. The digest covers pyTMD's version and CORRECTIONS."""
+    else from ``<cache>/tides/<kind>-<digest>.npz`` when it holds arrays of exactly the
+    names and ``shapes`` expected, else ``compute()`` (which calls pyTMD), written there
+    atomically. The digest covers pyTMD's version, CORRECTIONS, REFERENCE_INTERVAL_S and
+    REFERENCE_BLOCK (what a block index and its rows mean)."""
     from forecast.coast.cache import _cache_dir, _save_npz
 
     try:
         version = metadata.version("pyTMD")
     except metadata.PackageNotFoundError:
         version = "not installed"
-    text = json.dumps([kind, version, CORRECTIONS, key])
+    text = json.dumps([kind, version, CORRECTIONS, REFERENCE_INTERVAL_S, REFERENCE_BLOCK, key])
     name = f"{kind}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.npz"
     if name in _TABLES:
         return _TABLES[name]
@@ -168,8 +175,12 @@ def _tables(kind: str, key, compute) -> dict[str, np.ndarray]:
         try:
             with np.load(path) as npz:
                 arrays = {k: npz[k] for k in npz.files}
+            found = {k: v.shape for k, v in arrays.items()}
+            if found != shapes:
+                raise ValueError(f"holds {found}, expected {shapes}")
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            log.warning("recomputing the unreadable tidal table %s: %s", path, exc)
+            log.warning("recomputing with pyTMD the unreadable tidal table %s: %s", path, exc)
+            arrays = None
     if arrays is None:
         arrays = compute()
         _save_npz(path, arrays)

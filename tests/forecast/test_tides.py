@@ -258,3 +258,26 @@ def test_unknown_constituent_is_named_and_not_cached(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="unknown tidal constituent 'zz9'"):
         tides.canonical_constituents(["m2", "zz9"])
     assert not (tmp_path / "tides").exists() or not list((tmp_path / "tides").glob("names-*"))
+
+
+def test_table_of_other_names_or_shapes_is_recomputed(tmp_path, monkeypatch, caplog):
+    """A readable table that does not hold the arrays expected (a truncated block, a file
+    written by other code) is recomputed with pyTMD and rewritten, with a warning."""
+    from forecast import tides
+
+    monkeypatch.setenv("ICEDRIFT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(tides, "_TABLES", {})
+    constituents = ("m2", "k1")
+    block = int(np.datetime64("1999-02-08T06:00:00", "s").astype(np.int64)) // 3600 // tides.REFERENCE_BLOCK
+    first = tides.reference_block(constituents, block)
+    rotor_file = next((tmp_path / "tides").glob("rotor-*.npz"))
+    for arrays in ({"rotor": first[:10]}, {"other": first}):
+        with open(rotor_file, "wb") as fh:
+            np.savez(fh, **arrays)
+        monkeypatch.setattr(tides, "_TABLES", {})
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="forecast.tides"):
+            np.testing.assert_array_equal(tides.reference_block(constituents, block), first)
+        assert "recomputing with pyTMD" in caplog.text and rotor_file.name in caplog.text
+        with np.load(rotor_file) as npz:
+            np.testing.assert_array_equal(npz["rotor"], first)
