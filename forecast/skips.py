@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from forecast.timestep import records as timestep_records
+
 #: the mEVP iteration cap of a redone step, times the scene's cap (mEVP needs iterations
 #: in proportion to its relaxation alpha, so a capped solve short by a few times is
 #: finished at the same dt; beyond that the step is split)
@@ -155,9 +157,7 @@ def dynamic_records(book) -> dict:
                        "of pseudo-iterations"),
             "iterated_particle_steps": int(iterated), "free_drift_particle_steps": int(left),
             "free_drift_fraction": float(left / (iterated + left)) if iterated + left else 0.0}
-    from forecast.timestep import records
-
-    out.update(records(book))
+    out.update(timestep_records(book))
     return out
 
 
