@@ -20,9 +20,8 @@ import tempfile
 from pathlib import Path
 
 from . import benchmark
-from .pareto import REFERENCE_SETS, SCENES, errors, run_variant
+from .pareto import FIXED_STEPS as FIXED, REFERENCE_SETS, SCENES, errors, run_variant
 
-FIXED = ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
 
 def _adaptive(forcing: float, deformation: float, coarsening: int = 1, factor: int = 10) -> tuple[str, ...]:
     return (f"numerics.dt_max_factor={factor}", f"numerics.dt_forcing_change={forcing:g}",
@@ -41,7 +40,6 @@ SEED_VARIANTS = (
     ("default + thermo coarsening x6", ("numerics.thermo_max_coarsening=6",)),
     ("fixed dt + thermo coarsening x6", ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=6")),
 )
-REFERENCE = REFERENCE_SETS + FIXED
 
 
 def _summary(run: dict) -> dict:
@@ -62,7 +60,7 @@ def _reference(hours: float, folder: Path) -> dict:
             kept = pickle.load(fh)
         if kept.get("hours") == hours:
             return kept["run"]
-    run = run_variant(SCENES["seed"][0], REFERENCE, hours, folder)
+    run = run_variant(SCENES["seed"][0], REFERENCE_SETS, hours, folder)   # fixed steps included
     if cache:
         with open(cache, "wb") as fh:
             pickle.dump({"hours": hours, "run": run}, fh)

@@ -53,11 +53,10 @@ class Variant:
     sets: tuple[str, ...]
 
 
-REFERENCE_SETS = ("numerics.dt_dynamics=10", "numerics.mevp_tolerance=1e-9", "numerics.mevp_max_iterations=5000",
-                  "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer",
-                  "numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
 #: the fixed-step and the adaptive runs of forecast.timestep (docs/bench/adaptive-steps.md)
 FIXED_STEPS = ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
+REFERENCE_SETS = ("numerics.dt_dynamics=10", "numerics.mevp_tolerance=1e-9", "numerics.mevp_max_iterations=5000",
+                  "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer") + FIXED_STEPS
 
 SEED_VARIANTS = (
     Variant("default", ()),
