@@ -34,6 +34,7 @@ from numba import njit
 
 from forecast.errors import Cancelled, UnstableConfiguration
 from forecast.skips import CHECK_EVERY_S, StepSplitter, StressBound, dynamic_records, static_records
+from forecast.timestep import starts_at_multiple
 from forecast.writers.base import IterationInterval, Snapshot, Writer
 from solver.errors import SolverError
 from solver.forcing import DynamicsForcing, ThermoForcing
@@ -276,7 +277,7 @@ class ForecastModel:
         start = iteration * dt
         end = iteration + steps
         span = steps * dt
-        refresh = (iteration + steps - 1) // self.thermo_every != (iteration - 1) // self.thermo_every
+        refresh = starts_at_multiple(iteration, steps, self.thermo_every)
         diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
         if saved is not None and splitter.needs_split(diag):
             diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)

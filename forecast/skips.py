@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forecast.timestep import records as timestep_records
+from forecast.timestep import records as timestep_records, starts_at_multiple
 
 #: the mEVP iteration cap of a redone step, times the scene's cap (mEVP needs iterations
 #: in proportion to its relaxation alpha, so a capped solve short by a few times is
@@ -85,8 +85,7 @@ class StressBound:
     def free_drift(self, state, iteration: int, book, steps: int = 1) -> bool:
         """True when the step from base iteration ``iteration`` over ``steps`` base steps
         may run as free drift (re-checked when those steps hold a multiple of check_every)."""
-        due = (iteration + steps - 1) // self.check_every != (iteration - 1) // self.check_every
-        if book.free_drift_now < 0 or due:
+        if book.free_drift_now < 0 or starts_at_multiple(iteration, steps, self.check_every):
             bound = stress_speed_bound(state, self.params)
             book.stress_bound_max_m_s = max(book.stress_bound_max_m_s, bound)
             free = int(bound <= self.threshold_m_s)

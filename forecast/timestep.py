@@ -220,6 +220,13 @@ class AdaptiveSteps:
             rec["ceiling"] = min(self.max_factor, 2 * int(rec["ceiling"]))
 
 
+def starts_at_multiple(iteration: int, steps: int, every: int) -> bool:
+    """True when one of the base iterations ``iteration`` .. ``iteration + steps - 1`` (those a
+    step of ``steps`` base steps starts from) is a multiple of ``every``: a periodic action
+    due at the start of a base step falls in this step (with steps = 1: iteration % every == 0)."""
+    return (iteration + steps - 1) // every != (iteration - 1) // every
+
+
 def _floor_steps(budget: float, per_step: float) -> int:
     """The most whole base steps n with n * per_step <= budget (a large number when per_step is 0)."""
     if not per_step > 0 or not math.isfinite(per_step):

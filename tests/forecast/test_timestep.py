@@ -15,7 +15,7 @@ from forecast.errors import SceneError
 from forecast.pipeline import ingest, run_forecast, seed
 from forecast.scene import load_scene
 from forecast.simulation import Bookkeeping, Simulation, build_model
-from forecast.timestep import ADAPTIVE, THERMO, AdaptiveSteps, ThermoCoarsening, attach
+from forecast.timestep import ADAPTIVE, THERMO, AdaptiveSteps, ThermoCoarsening, attach, starts_at_multiple
 
 from .test_pipeline import write_scene_folder
 
@@ -238,3 +238,13 @@ def test_default_factor_is_capped_at_an_hour(inputs_dir):
     scene = load_scene(inputs_dir / "scene.toml", ["numerics.dt_dynamics=900", "numerics.dt_thermodynamics=1800"])
     assert scene.numerics.dt_max_factor == 10 and scene.numerics.step_factor_cap() == 4   # 3600 s / 900 s
     assert load_scene(inputs_dir / "scene.toml").numerics.step_factor_cap() == 10
+
+
+def test_a_long_step_is_due_when_one_of_its_base_iterations_is_a_multiple():
+    """The stress-bound re-check and the rotation refresh run in a step of k base steps
+    when one of the base iterations it starts from is a multiple of their period."""
+    for every in range(1, 7):
+        for iteration in range(0, 30):
+            for steps in range(1, 12):
+                expected = any(i % every == 0 for i in range(iteration, iteration + steps))
+                assert starts_at_multiple(iteration, steps, every) == expected
