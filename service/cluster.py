@@ -165,13 +165,21 @@ class EnsembleCluster:
         if closed:
             error = "the service is stopping"
         else:
-            process.stdin.write(json.dumps(config))
-            process.stdin.close()
             try:
-                line = self._first_line(process, started)
-            except ClusterError as exc:
-                error = str(exc)
-            process.stdout.close()
+                process.stdin.write(json.dumps(config))
+                process.stdin.close()
+            except OSError as exc:   # the process ended before reading its configuration
+                error = f"the ensemble cluster process ended while starting: {exc}"
+            else:
+                try:
+                    line = self._first_line(process, started)
+                except ClusterError as exc:
+                    error = str(exc)
+        for pipe in (process.stdin, process.stdout):
+            try:
+                pipe.close()
+            except OSError:
+                pass
         with self._lock:
             self._starting = None
             if error is None and self._closed:

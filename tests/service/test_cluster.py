@@ -215,3 +215,46 @@ def test_a_cluster_that_does_not_start_fails_the_ensembles_only(tmp_path):
         assert not [p for p in service.children(recursive=True) if "service.cluster" in " ".join(p.cmdline())]
     finally:
         pool.stop()
+
+
+def test_a_cluster_process_that_ends_before_reading_its_configuration(tmp_path, monkeypatch):
+    """A cluster process gone before it reads its configuration (the write to its stdin
+    fails) is a failed start with the reason, not an exception in the starting thread;
+    the next poll starts again."""
+    import subprocess
+    import sys
+
+    from service import cluster as cluster_module
+    from service.cluster import ClusterError, EnsembleCluster
+    from service.settings import Settings
+
+    class ClosedPipe:
+        def __init__(self, pipe):
+            self.pipe = pipe
+
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def close(self):
+            self.pipe.close()
+
+    real_popen = subprocess.Popen
+
+    def popen(args, **kwargs):
+        process = real_popen([sys.executable, "-c", "pass"], **kwargs)
+        process.stdin = ClosedPipe(process.stdin)
+        return process
+
+    monkeypatch.setattr(cluster_module.subprocess, "Popen", popen)
+    settings = Settings(data_dir=tmp_path / "data", state_dir=tmp_path / "state", ensemble_workers=1)
+    settings.prepare()
+    cluster = EnsembleCluster(settings)
+    try:
+        assert cluster.poll() is None
+        cluster._starter.join(timeout=30)
+        with pytest.raises(ClusterError, match="ended while starting"):
+            cluster.poll()
+        assert cluster.poll() is None and cluster.starts == {"first": 1, "restart": 1}
+    finally:
+        cluster.close()
+    assert cluster._starting is None or cluster._starting.poll() is not None
