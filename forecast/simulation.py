@@ -138,7 +138,7 @@ class ForecastModel:
 
     #: forecast.timestep.ThermoCoarsening when column steps may be deferred (timestep.attach)
     thermo_coarsening = None
-    #: forecast.timestep.AdaptiveSteps of the simulation that steps this model (timestep.attach)
+    #: forecast.timestep.AdaptiveSteps of the simulation that steps this model (set by Simulation.run)
     time_stepper = None
 
     def __init__(self, state: ParticleState, projection, environment, dynamics, thermo, start: np.datetime64,

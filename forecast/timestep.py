@@ -23,8 +23,9 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   step into substeps, which would make the long step pointless);
 - forcing time scale (b): the free-drift velocity u_fd = U_w + alpha W (free drift
   without Coriolis, Leppaeranta 2011, The Drift of Sea Ice, 2nd ed.; alpha = sqrt(rho_a
-  C_a / (rho_w C_w)), the Nansen number, about 0.017 with the default drags) is the velocity the forcing asks of the ice. Its change over the candidate
-  window T = K dt_0 is sampled from the readers at both ends, and the water's exact time
+  C_a / (rho_w C_w)), the Nansen number, about 0.017 with the default drags) is the
+  velocity the forcing asks of the ice. Its change over the candidate window T = K dt_0
+  is sampled from the readers at both ends, and the water's exact time
   rate (``Environment.water_velocity``: tidal harmonics, ocean slices) at its start:
 
       r = max_particles max(|u_fd(t+T) - u_fd(t)| / T, |dU_w/dt(t)|) / max(|u_fd(t)|, S)     (1/s)

@@ -28,7 +28,8 @@ from numba import njit
 from . import neighbours as _neighbours
 from .momentum import explicit_acceleration, explicit_acceleration_serial
 from .serial import serial_twin
-from .sph import PAIR_SUM_FASTMATH, gradient_correction, mass_density_summation, mass_weighted_gradients, pair_kernel_gradients
+from .sph import (PAIR_SUM_FASTMATH, gradient_correction, mass_density_summation, mass_weighted_gradients,
+                  pair_kernel_gradients)
 
 
 def _twin_with(serial_kernel, replaced: dict, **flags):
@@ -75,7 +76,8 @@ PARALLEL = Kernels(_neighbours.build_neighbours, mass_density_summation, pair_ke
 # per call (60-90 CPU us, much more wall time under load) and is deterministic; the
 # seed case's products move by rounding (docs/bench/seed-solver-step.md). The explicit
 # acceleration has a hand-written serial kernel that agrees to the bit.
-SERIAL = Kernels(build_neighbours_serial, serial_twin(mass_density_summation, fastmath=PAIR_SUM_FASTMATH), serial_twin(pair_kernel_gradients, fastmath=True),
+SERIAL = Kernels(build_neighbours_serial, serial_twin(mass_density_summation, fastmath=PAIR_SUM_FASTMATH),
+                 serial_twin(pair_kernel_gradients, fastmath=True),
                  serial_twin(gradient_correction), serial_twin(mass_weighted_gradients), explicit_acceleration_serial)
 
 
