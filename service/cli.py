@@ -24,6 +24,10 @@ def _fail(exc: BaseException) -> None:
     if isinstance(exc, UserError):
         err.print(f"icedrift: error: {exc}", markup=False, highlight=False, soft_wrap=True)
         raise typer.Exit(2)
+    if isinstance(exc, ImportError) and exc.name == "dask" and sys.modules.get("dask", False) is None:
+        err.print("icedrift: failed: this forecast needs dask, which `icedrift run` leaves out "
+                  "(service.cli._single_forecast_without_dask)", markup=False, highlight=False, soft_wrap=True)
+        raise typer.Exit(1)
     err.print(f"icedrift: failed: {type(exc).__name__}: {exc}", markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(1)
 

@@ -78,3 +78,22 @@ def test_run_works_without_importing_dask(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "dask imported: False" in res.stdout
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["report.json", "run.json"]
+
+
+def test_run_that_needs_dask_says_so(monkeypatch, capsys):
+    """A forecast that imports dask under ``icedrift run`` (which marks it absent) fails
+    with exit 1 and a line naming the guard, not Python's "import of dask halted"."""
+    import importlib
+
+    import pytest
+    import typer
+
+    from service import cli
+
+    monkeypatch.setitem(sys.modules, "dask", None)
+    with pytest.raises(ImportError) as caught:
+        importlib.import_module("dask")
+    with pytest.raises(typer.Exit) as exited:
+        cli._fail(caught.value)
+    assert exited.value.exit_code == 1
+    assert "needs dask, which `icedrift run` leaves out" in capsys.readouterr().err
