@@ -126,8 +126,8 @@ def coast_ghosts(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y):
     it, with a defined normal (|n| > 0.5): x_g = x + 2 s n (s the signed distance, n the
     unit normal into land) and the reflection Q = I - 2 n n^T as (Q11, Q12, Q22).
     Returns (parent int64, x_g, y_g, Q (n_g, 3)) in point order; the same arithmetic,
-    in the same order, as ``coast_ghost_candidates`` followed by the array formulation
-    of ``Boundaries.ghosts``."""
+    in the same order, as the numpy x + 2 s n and I - 2 n n^T over the points that
+    ``coast_ghost_candidates`` marks (tests/solver/test_small_sets.py)."""
     n = x.shape[0]
     s_all = np.empty(n)
     nx_all = np.empty(n)
@@ -244,12 +244,14 @@ class Boundaries:
         """Mirror ghosts of the points (x, y) within ``radius`` (m, per point) of a boundary.
 
         Returns (parent int64, ghost_x, ghost_y, reflection (n, 3) as Q11, Q12, Q22)."""
-        coast = self.coast is not None and self.coast.any_land
-        if self.walls is None and coast:
-            # coast only: one compiled pass (``coast_ghosts``), the same ghosts as below
-            return coast_ghosts(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
-                                np.ascontiguousarray(np.broadcast_to(radius, np.shape(x)), dtype=np.float64),
-                                *self.coast.raster_args())
+        coast = None
+        if self.coast is not None and self.coast.any_land:
+            # one compiled pass (``coast_ghosts``), after the walls' ghosts when there are walls
+            coast = coast_ghosts(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
+                                 np.ascontiguousarray(np.broadcast_to(radius, np.shape(x)), dtype=np.float64),
+                                 *self.coast.raster_args())
+            if self.walls is None:
+                return coast
         parents, gxs, gys, refl = [], [], [], []
 
         def add(mask, gx, gy, q11, q12, q22):
@@ -273,13 +275,9 @@ class Boundaries:
             for mask_x, gx in near_x:
                 for mask_y, gy in near_y:
                     add(mask_x & mask_y, gx, gy, -1.0, 0.0, -1.0)
-        if coast:
-            s, nx, ny = np.empty(x.shape), np.empty(x.shape), np.empty(x.shape)
-            mask = np.empty(x.shape, np.bool_)
-            radius = np.ascontiguousarray(np.broadcast_to(radius, x.shape), dtype=np.float64)
-            if coast_ghost_candidates(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
-                                      radius, *self.coast.raster_args(), s, nx, ny, mask):
-                add(mask, x + 2 * s * nx, y + 2 * s * ny, 1 - 2 * nx * nx, -2 * nx * ny, 1 - 2 * ny * ny)
+        if coast is not None and coast[0].size:
+            for kept, part in zip((parents, gxs, gys, refl), coast):
+                kept.append(part)
         if not parents:
             return np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 3))
         return (np.concatenate(parents).astype(np.int64), np.concatenate(gxs), np.concatenate(gys),

@@ -209,6 +209,12 @@ def test_coast_ghosts_match_the_array_formulation():
     assert np.array_equal(reflection, expected)
     none = bounds.ghosts(x + 1e6, y + 1e6, radius)          # off the raster: no ghosts
     assert [a.shape for a in none] == [(0,), (0,), (0,), (0, 3)]
+    walls = (8e3, 3e3, 28e3, 19e3)                           # walls and coast: the walls' ghosts, then the coast's
+    both = Boundaries(land=land, walls=walls).ghosts(x, y, radius)
+    walls_only = Boundaries(walls=walls).ghosts(x, y, radius)
+    assert walls_only[0].size > 0
+    for got, first, second in zip(both, walls_only, (parent, ghost_x, ghost_y, reflection)):
+        assert got.dtype == second.dtype and np.array_equal(got, np.concatenate([first, second]))
 
 
 def test_serial_and_parallel_paths_of_a_step_agree_to_rounding():
