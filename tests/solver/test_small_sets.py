@@ -5,8 +5,13 @@ import numpy as np
 import numba
 import pytest
 
-from solver.boundaries import OUTSIDE, CoastField
+from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+from solver.boundaries import OUTSIDE, Boundaries, CoastField
 from solver.boundaries_raster import LandRaster
+from solver.errors import StateError
+from solver.model import DynamicsModel
+from solver.params import IceParams
+from solver.rheology import make_rheology
 from solver.small_sets import PARALLEL, SERIAL
 
 
@@ -105,11 +110,6 @@ def test_coast_sample_matches_numpy_and_a_straight_coast():
     ("mass", -1.0, "ParticleState.mass must be > 0"),
 ])
 def test_state_check_names_the_field_and_ignores_retired(name, value, message):
-    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
-    from solver.errors import StateError
-    from solver.model import DynamicsModel
-    from solver.params import IceParams
-    from solver.rheology import make_rheology
 
     state = lattice_state(4, 4, 2000.0, 0.35)
     model = DynamicsModel(IceParams(), make_rheology("free-drift"), neighbour_skin=0.0)
@@ -153,7 +153,6 @@ def test_coast_limit_and_push_match_numpy_on_a_real_shaped_coast():
     """A bay with a corner (land west of 10 km and south of 5 km): the compiled velocity
     cap and push-off-land agree exactly with the array formulation, every particle ends
     in water at least half its margin from the coast, none is capped twice."""
-    from solver.boundaries import Boundaries
 
     nx, ny, cell = 60, 40, 500.0
     xc = (np.arange(nx) + 0.5) * cell
@@ -186,7 +185,6 @@ def test_coast_limit_and_push_match_numpy_on_a_real_shaped_coast():
 def test_coast_ghosts_match_the_array_formulation():
     """The compiled coast-only ghost pass gives exactly the ghosts of the masked array
     formulation it replaced (parents in point order, x + 2 s n, I - 2 n n^T)."""
-    from solver.boundaries import Boundaries
 
     nx, ny, cell = 60, 40, 500.0
     xc = (np.arange(nx) + 0.5) * cell
@@ -222,10 +220,6 @@ def test_serial_and_parallel_paths_of_a_step_agree_to_rounding():
     the serial kernels (the default below parallel_threshold) and once on the parallel ones
     (parallel_threshold=0). Only the density summation's order differs (2 (n + 1) eps per
     sum), so the iterations are the same and the states agree to rounding."""
-    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
-    from solver.model import DynamicsModel
-    from solver.params import IceParams
-    from solver.rheology import make_rheology
 
     runs = []
     for threshold in (4000, 0):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from solver.diagnostics import StepDiagnostics, alive_totals, fill_totals, pairwise_sum
-from solver.small_sets import cache_matches
+from solver.small_sets import (advance_positions, append_ghosts, cache_matches, derived_fields, forcing_terms,
+                               gather_alive, gather_finite, load_velocity_stress, scatter_step)
 from solver.state import ParticleState
 
 
@@ -76,7 +77,6 @@ def test_cache_matches_exactly_the_alive_set_and_values():
 
 
 def test_forcing_gather_and_terms_match_numpy():
-    from solver.small_sets import forcing_terms, gather_finite
 
     rng = np.random.default_rng(12)
     n = 40
@@ -102,7 +102,6 @@ def test_forcing_gather_and_terms_match_numpy():
 
 
 def test_substep_gather_advance_and_scatter_match_numpy():
-    from solver.small_sets import advance_positions, load_velocity_stress, scatter_step
 
     rng = np.random.default_rng(13)
     n_state, n = 30, 22
@@ -135,7 +134,6 @@ def test_substep_gather_advance_and_scatter_match_numpy():
 
 
 def test_rebuild_gathers_and_derived_fields_match_numpy():
-    from solver.small_sets import append_ghosts, derived_fields, gather_alive
 
     rng = np.random.default_rng(14)
     n_state, n = 25, 18
