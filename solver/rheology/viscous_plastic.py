@@ -36,6 +36,7 @@ from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradie
 from ..workspace import Workspace
 
 METHODS = {"mevp": 0, "evp": 1, "explicit": 2}
+STOPPING = ("increment", "error")
 MEVP, EVP, EXPLICIT = 0, 1, 2
 
 
@@ -168,8 +169,21 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
                       min_iterations, max_iterations, tolerance, history, relaxation,
-                      inactive, uniform_alpha=False):
-    """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms residual m/s).
+                      inactive, uniform_alpha=False, stop_on_error=False, error_history=None,
+                      error_exclude=0.0, check_every=10):
+    """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms
+    increment m/s, error estimate m/s).
+
+    Stopping (mEVP): ``stop_on_error`` False: when the rms increment
+    r_p = sqrt(mean_k |V_k^{p+1} - V_k^p|^2) < tolerance. True: when the estimate of the
+    distance to the fixed point E_p = sqrt(mean_k (alpha_k |V_k^{p+1} - V_k^p|)^2) < tolerance,
+    the mean taken over the iterated particles after leaving out the fraction
+    ``error_exclude`` of them with the largest alpha_k |dV_k| (tested every ``check_every``
+    iterations, where it needs a sort; the untrimmed E_p is tested every iteration). For a
+    linear contraction with rate 1 - 1/alpha the distance to the fixed point is
+    |dV| / (1 - rate) = alpha |dV| (see ``ViscousPlastic``). error_history[p] (when given)
+    receives E_p untrimmed; the third returned value is the estimate last tested (trimmed
+    where it was).
 
     history[p] receives the rms velocity increment of iteration p over the iterated
     particles; relaxation[k] receives the last alpha_k (mEVP/EVP; 1 where not
@@ -231,6 +245,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
         _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     residual = 0.0
+    estimate = 0.0
+    scaled = np.zeros(n_real if stop_on_error else 0)   # alpha_k |dV_k| of the last iteration
+    keep = n_active - int(error_exclude * n_active)
     done = 0
     iterations = max_iterations if n_active > 0 else 0
     for it in range(iterations):
@@ -276,6 +293,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             q[i, 2] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         sq = 0.0
+        sq_scaled = 0.0
         for k in prange(n_real):
             if frozen[k]:
                 continue
@@ -301,14 +319,29 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                                             beta, gamma, dt)
             du = un - uv[k, 0]
             dv = vn - uv[k, 1]
-            sq += du * du + dv * dv
+            step_sq = du * du + dv * dv
+            sq += step_sq
+            if stop_on_error:
+                scaled[k] = beta * math.sqrt(step_sq)
+                sq_scaled += beta * beta * step_sq
             uv[k, 0] = un
             uv[k, 1] = vn
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
         residual = math.sqrt(sq / max(n_active, 1))
         history[it] = residual
         done = it + 1
-        if method == MEVP and done >= min_iterations and residual < tolerance:
+        if stop_on_error:
+            estimate = math.sqrt(sq_scaled / max(n_active, 1))
+            if error_history is not None:
+                error_history[it] = estimate
+            if method == MEVP and done >= min_iterations:
+                if estimate < tolerance:
+                    break
+                if keep < n_active and done % check_every == 0:
+                    estimate = _trimmed_rms(scaled, frozen, n_active, keep)
+                    if estimate < tolerance:
+                        break
+        elif method == MEVP and done >= min_iterations and residual < tolerance:
             break
         if method == EXPLICIT:
             break
@@ -318,7 +351,23 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     for i in range(n_all):
         u[i] = uv[i, 0]
         v[i] = uv[i, 1]
-    return done, residual
+    return done, residual, estimate
+
+
+@njit(cache=True)
+def _trimmed_rms(scaled, frozen, n_active, keep):
+    """sqrt(mean of the ``keep`` smallest scaled[k]^2 over the particles not frozen)."""
+    values = np.empty(n_active)
+    j = 0
+    for k in range(scaled.shape[0]):
+        if not frozen[k]:
+            values[j] = scaled[k]
+            j += 1
+    values.sort()
+    total = 0.0
+    for i in range(keep):
+        total += values[i] * values[i]
+    return math.sqrt(total / max(keep, 1))
 
 
 @njit(cache=True, fastmath=PAIR_SUM_FASTMATH, inline="always")
@@ -440,6 +489,10 @@ class ViscousPlastic:
     uniform_alpha: bool = False
     wall_reaction: bool = True
     active_set_bound: float | None = None
+    stopping: str = "increment"
+    error_tolerance: float = 1e-4
+    error_exclude: float = 0.01
+    error_check_every: int = 10
 
     name = "viscous-plastic"
     needs_stress = True
@@ -455,6 +508,14 @@ class ViscousPlastic:
                 raise ValueError(f"ViscousPlastic.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.active_set_bound is not None and not self.active_set_bound >= 0:
             raise ValueError(f"ViscousPlastic.active_set_bound must be >= 0 m/s, got {self.active_set_bound!r}")
+        if self.stopping not in STOPPING:
+            raise ValueError(f"ViscousPlastic.stopping must be one of {sorted(STOPPING)}, got {self.stopping!r}")
+        if not self.error_tolerance > 0:
+            raise ValueError(f"ViscousPlastic.error_tolerance must be > 0 m/s, got {self.error_tolerance!r}")
+        if not 0.0 <= self.error_exclude < 0.5:
+            raise ValueError(f"ViscousPlastic.error_exclude must be in [0, 0.5), got {self.error_exclude!r}")
+        if int(self.error_check_every) < 1:
+            raise ValueError(f"ViscousPlastic.error_check_every must be >= 1, got {self.error_check_every!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
 
@@ -522,7 +583,10 @@ class ViscousPlastic:
             stats["inactive"] = int(inactive.size)
             stats["largest_inactive_bound"] = float(bound[inactive].max()) if inactive.size else 0.0
         kernel = pseudo_iterations if numba.get_num_threads() > 1 else pseudo_iterations_serial
-        done, residual = kernel(
+        on_error = code == MEVP and self.stopping == "error"
+        limit = self.error_tolerance if on_error else self.tolerance
+        error_history = np.zeros(history.shape[0])
+        done, residual, estimate = kernel(
             code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
             work.smoothing_length, work.floe_thickness, work.strength,
             work.s11, work.s22, work.s12,
@@ -531,9 +595,16 @@ class ViscousPlastic:
             work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
             params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
             self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, self.tolerance, history, relaxation, inactive,
-            bool(self.uniform_alpha))
-        if code == MEVP and active.size and residual >= self.tolerance:
+            int(self.min_iterations), iterations, limit, history, relaxation, inactive,
+            bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
+            int(self.error_check_every))
+        if stats is not None:
+            stats["error_estimate"] = float(estimate) if on_error else float("nan")
+            stats["error_history"] = error_history[:done].copy()
+        if on_error and active.size and not estimate < self.error_tolerance:
+            warnings.append(f"mEVP stopped at {done} iterations with error estimate {estimate:.3g} m/s "
+                            f"above error tolerance {self.error_tolerance:g} m/s")
+        elif code == MEVP and not on_error and active.size and residual >= self.tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
                             f"above tolerance {self.tolerance:g} m/s")
         if not np.isfinite(residual):
