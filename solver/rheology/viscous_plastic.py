@@ -13,7 +13,9 @@ gradients for all of them):
     beta_k (V^{p+1} - V^p) + gamma (V^{p+1} - V^n) = dt (div sigma^{p+1} / M + R(V^{p+1}))
 "mevp" (Bouillon et al. 2013; Kimmritz et al. 2015, 2016): alpha_k = beta_k =
     max(c~ pi sqrt(c zeta_k dt / (M_k l_k^2)), alpha_min), gamma = 1, iterated to a
-    velocity-increment tolerance; converges to the implicit (backward-Euler) VP step.
+    velocity-increment tolerance, or to a tolerance on the error estimate
+    rms_k alpha_k |V_k^{p+1} - V_k^p| (``ViscousPlastic.stopping``); converges to the implicit
+    (backward-Euler) VP step.
 "evp" (Hunke and Dukowicz 1997): N subcycles of dt_e = dt / N with an elastic
     modulus E_k = E0 M_k l_k^2 / dt_e^2 (elastic waves resolved on the particle scale):
     alpha_k = 1 + zeta_k dt_e / (E0 M_k l_k^2), beta = N, gamma = 0.
@@ -473,6 +475,32 @@ class ViscousPlastic:
         converged to; 0 iterates every particle. 1e-4 m/s, below the velocity error the
         default tolerance leaves (rms 1.4e-4 m/s on the Bohai storm), leaves out a quarter
         of the Bohai particles instead of 4 % (docs/bench/mevp-active-set.md).
+    stopping: mEVP only: "increment" (the default): stop when the rms velocity increment
+        r_p = rms_k |V_k^{p+1} - V_k^p| < tolerance. "error": stop when the rms error estimate
+        E_p = rms_k alpha_k |V_k^{p+1} - V_k^p| < error_tolerance. Each pseudo-iteration moves
+        the stress 1/alpha of the way to sigma(V^p); for a linear contraction
+        e^{p+1} = (1 - 1/alpha) e^p the distance to the fixed point is
+        |V^{p+1} - V^p| / (1 - (1 - 1/alpha)) = alpha |V^{p+1} - V^p| (the linearised mEVP
+        iteration with alpha = beta >> 1 contracts at about that rate: Kimmritz, Danilov and
+        Losch 2015, J. Comput. Phys. 296, 90), so E_p estimates the velocity error
+        and r_p understates it by about alpha (745 median on the Bohai storm at 1 km,
+        60 s). ``tolerance`` keeps its meaning (the increment) and stays the default of
+        ``active_set_bound``. The rms over particles does not stall on a small cluster
+        that does not settle (docs/bench/mevp-relaxation.md); the cap is max_iterations.
+    error_tolerance: m/s, the bound on E_p for stopping = "error" (5e-5; with
+        alpha_scale = 0.2 matches or beats the increment rule at 1e-6 m/s on the Bohai storm
+        and the seed case, docs/bench/mevp-relaxation.md).
+    error_exclude: stopping = "error" only: fraction of the iterated particles with the
+        largest alpha_k |dV_k| left out of E_p, tested every ``error_check_every``
+        iterations (0.01: the setting of every check in docs/bench/mevp-relaxation.md;
+        0 tests the plain rms only).
+    error_check_every: iterations between the tests of the trimmed E_p (10; it needs a sort).
+    fallback_alpha_scale: stopping = "error" with alpha_scale below it only: a solve that
+        ends at the cap with E_p above error_tolerance is redone from the step's start
+        with this c~ (0.5, the default c~; None: never). Below the stability margin of
+        the SPH operator (between 0.1 and 0.15 on the Bohai storm, above 0.25 in a tidal
+        coastal cell at dt 1800-3600 s) the iteration does not settle; the larger c~ does
+        (docs/bench/mevp-relaxation.md, check (c)). The iterations returned are both solves'.
     """
 
     method: str = "mevp"
@@ -490,8 +518,9 @@ class ViscousPlastic:
     wall_reaction: bool = True
     active_set_bound: float | None = None
     stopping: str = "increment"
-    error_tolerance: float = 1e-4
+    error_tolerance: float = 5e-5
     error_exclude: float = 0.01
+    fallback_alpha_scale: float | None = 0.5
     error_check_every: int = 10
 
     name = "viscous-plastic"
@@ -514,6 +543,9 @@ class ViscousPlastic:
             raise ValueError(f"ViscousPlastic.error_tolerance must be > 0 m/s, got {self.error_tolerance!r}")
         if not 0.0 <= self.error_exclude < 0.5:
             raise ValueError(f"ViscousPlastic.error_exclude must be in [0, 0.5), got {self.error_exclude!r}")
+        if self.fallback_alpha_scale is not None and not self.fallback_alpha_scale > 0:
+            raise ValueError(f"ViscousPlastic.fallback_alpha_scale must be > 0 or None, got "
+                             f"{self.fallback_alpha_scale!r}")
         if int(self.error_check_every) < 1:
             raise ValueError(f"ViscousPlastic.error_check_every must be >= 1, got {self.error_check_every!r}")
         if self.alpha_min < 1.0:
@@ -586,21 +618,43 @@ class ViscousPlastic:
         on_error = code == MEVP and self.stopping == "error"
         limit = self.error_tolerance if on_error else self.tolerance
         error_history = np.zeros(history.shape[0])
-        done, residual, estimate = kernel(
-            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
-            work.smoothing_length, work.floe_thickness, work.strength,
-            work.s11, work.s22, work.s12,
-            work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
-            work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
-            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
-            params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
-            self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, limit, history, relaxation, inactive,
-            bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
-            int(self.error_check_every))
+        retry = on_error and self.fallback_alpha_scale is not None and self.fallback_alpha_scale > self.alpha_scale
+        if retry:
+            start = [a.copy() for a in (work.u, work.v, work.s11, work.s22, work.s12)]
+
+        def run(alpha_scale):
+            return kernel(
+                code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
+                work.smoothing_length, work.floe_thickness, work.strength,
+                work.s11, work.s22, work.s12,
+                work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
+                work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
+                work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
+                params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
+                alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
+                int(self.min_iterations), iterations, limit, history, relaxation, inactive,
+                bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
+                int(self.error_check_every))
+
+        done, residual, estimate = run(self.alpha_scale)
+        if retry and active.size and not estimate < self.error_tolerance:
+            # the smaller c~ did not settle (below the stability margin of this state):
+            # the step again from its start with the fallback c~
+            for target, saved in zip((work.u, work.v, work.s11, work.s22, work.s12), start):
+                target[...] = saved
+            first = done
+            done, residual, estimate = run(float(self.fallback_alpha_scale))
+            warnings.append(f"mEVP error estimate did not reach {self.error_tolerance:g} m/s in {first} "
+                            f"iterations at alpha_scale {self.alpha_scale:g}; redone at "
+                            f"{self.fallback_alpha_scale:g}")
+            if stats is not None:
+                stats["fallback_iterations"] = first
+            done += first
         if stats is not None:
             stats["error_estimate"] = float(estimate) if on_error else float("nan")
             stats["error_history"] = error_history[:done].copy()
+        if stats is not None and "fallback_iterations" not in stats:
+            stats["fallback_iterations"] = 0
         if on_error and active.size and not estimate < self.error_tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with error estimate {estimate:.3g} m/s "
                             f"above error tolerance {self.error_tolerance:g} m/s")

@@ -72,10 +72,10 @@ def test_error_rule_bounds_the_error_the_increment_rule_does_not(case, tolerance
 
 def test_error_history_is_the_alpha_scaled_increment(case):
     """E_p lies between alpha_min r_p and alpha_max r_p at every iteration (r_p: the rms
-    increment of ``history``), and the solve stops at the first p >= min_iterations with
-    E_p below the tolerance."""
+    increment of ``history``), and without trimming the solve stops at the first
+    p >= min_iterations with E_p below the tolerance."""
     model, base, work, _ = case
-    _, done, _, _, stats, history = _solve(case, stopping="error", error_tolerance=1e-4)
+    _, done, _, _, stats, history = _solve(case, stopping="error", error_tolerance=1e-4, error_exclude=0.0)
     estimate = stats["error_history"]
     r = history[:done]
     assert estimate.shape == (done,)
@@ -100,7 +100,7 @@ def test_trimmed_estimate_stops_no_later(case):
     """Leaving out the 10 % largest alpha_k |dV_k| (tested every 10 iterations) can only
     stop earlier; when it does, it stops on a multiple of 10 with the trimmed estimate
     below the tolerance."""
-    _, done_all, _, _, _, _ = _solve(case, stopping="error", error_tolerance=1e-4)
+    _, done_all, _, _, _, _ = _solve(case, stopping="error", error_tolerance=1e-4, error_exclude=0.0)
     _, done, _, warnings, stats, _ = _solve(case, stopping="error", error_tolerance=1e-4, error_exclude=0.1)
     assert done <= done_all and not warnings
     assert stats["error_estimate"] < 1e-4
@@ -129,7 +129,24 @@ def test_cap_warns_and_settings_are_checked(case):
     w, done, _, warnings, stats, _ = _solve(case, stopping="error", error_tolerance=1e-9, max_iterations=20)
     assert done == 20 and warnings and "error estimate" in warnings[0]
     assert np.all(np.isfinite(w.u)) and stats["error_estimate"] >= 1e-9
-    for bad in ({"stopping": "residual"}, {"error_tolerance": 0.0}, {"error_exclude": 0.5},
+    for bad in ({"stopping": "residual"}, {"error_tolerance": 0.0}, {"error_exclude": 0.5}, {"fallback_alpha_scale": 0.0},
                 {"error_exclude": -0.1}, {"error_check_every": 0}):
         with pytest.raises(ValueError):
             make_rheology("viscous-plastic", **bad)
+
+
+def test_fallback_redoes_the_step_from_its_start(case):
+    """A capped error-rule solve at c~ below ``fallback_alpha_scale`` is redone from the
+    step's start at the fallback c~: the fields equal those of a direct solve at that c~
+    bit for bit, the iterations are both solves', and it warns; None never redoes."""
+    options = dict(stopping="error", error_tolerance=1e-9, max_iterations=20)
+    w, done, _, warnings, stats, _ = _solve(case, alpha_scale=0.2, **options)
+    direct, done_direct, *_ = _solve(case, alpha_scale=0.5, **options)
+    assert done == 40 and done_direct == 20 and stats["fallback_iterations"] == 20
+    assert any("redone at 0.5" in m for m in warnings)
+    for name in ("u", "v", "s11", "s22", "s12"):
+        assert np.array_equal(getattr(w, name), getattr(direct, name)), name
+    _, done_none, _, warnings_none, stats_none, _ = _solve(case, alpha_scale=0.2, fallback_alpha_scale=None,
+                                                           **options)
+    assert done_none == 20 and stats_none["fallback_iterations"] == 0
+    assert not any("redone" in m for m in warnings_none)
