@@ -499,8 +499,9 @@ class ViscousPlastic:
         ends at the cap with E_p above error_tolerance is redone from the step's start
         with this c~ (0.5, the default c~; None: never). Below the stability margin of
         the SPH operator (between 0.1 and 0.15 on the Bohai storm, above 0.25 in a tidal
-        coastal cell at dt 1800-3600 s) the iteration does not settle; the larger c~ does
-        (docs/bench/mevp-relaxation.md, check (c)). The iterations returned are both solves'.
+        coastal cell at dt 1800-3600 s and near 0.2 on the 1 km ridging strip) the
+        iteration does not settle; the larger c~ does (docs/bench/mevp-relaxation.md,
+        checks (b) and (c)). The iterations returned are both solves'.
     """
 
     method: str = "mevp"
