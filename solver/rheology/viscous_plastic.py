@@ -591,7 +591,10 @@ class ViscousPlastic:
         Returns (iterations, rms residual in m/s over the iterated particles, warnings).
         ``stats``, when given, receives "active" and "inactive" (particle counts) and
         "largest_inactive_bound" (m/s, the largest dt B_k left at free drift; 0 when
-        none). Raises UnstableError for the explicit method above its stability limit."""
+        none), "error_estimate" (m/s, the E_p last tested; NaN for the increment rule),
+        "error_history" (E_p of every iteration of the last solve) and
+        "fallback_iterations" (iterations of a solve redone at ``fallback_alpha_scale``; 0
+        when none). Raises UnstableError for the explicit method above its stability limit."""
         warnings: list[str] = []
         code = METHODS[self.method]
         if code == EXPLICIT:
