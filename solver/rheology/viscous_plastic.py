@@ -13,7 +13,9 @@ gradients for all of them):
     beta_k (V^{p+1} - V^p) + gamma (V^{p+1} - V^n) = dt (div sigma^{p+1} / M + R(V^{p+1}))
 "mevp" (Bouillon et al. 2013; Kimmritz et al. 2015, 2016): alpha_k = beta_k =
     max(c~ pi sqrt(c zeta_k dt / (M_k l_k^2)), alpha_min), gamma = 1, iterated to a
-    velocity-increment tolerance; converges to the implicit (backward-Euler) VP step.
+    velocity-increment tolerance, or to a tolerance on the error estimate
+    rms_k alpha_k |V_k^{p+1} - V_k^p| (``ViscousPlastic.stopping``); converges to the implicit
+    (backward-Euler) VP step.
 "evp" (Hunke and Dukowicz 1997): N subcycles of dt_e = dt / N with an elastic
     modulus E_k = E0 M_k l_k^2 / dt_e^2 (elastic waves resolved on the particle scale):
     alpha_k = 1 + zeta_k dt_e / (E0 M_k l_k^2), beta = N, gamma = 0.
@@ -36,6 +38,7 @@ from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradie
 from ..workspace import Workspace
 
 METHODS = {"mevp": 0, "evp": 1, "explicit": 2}
+STOPPING = ("increment", "error")
 MEVP, EVP, EXPLICIT = 0, 1, 2
 
 
@@ -168,8 +171,21 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                       ecc_inv2, delta_min, cice_replacement, dt,
                       alpha_scale, stiffness, alpha_min, evp_damping,
                       min_iterations, max_iterations, tolerance, history, relaxation,
-                      inactive, uniform_alpha=False):
-    """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms residual m/s).
+                      inactive, uniform_alpha=False, stop_on_error=False, error_history=None,
+                      error_exclude=0.0, check_every=10):
+    """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms
+    increment m/s, error estimate m/s).
+
+    Stopping (mEVP): ``stop_on_error`` False: when the rms increment
+    r_p = sqrt(mean_k |V_k^{p+1} - V_k^p|^2) < tolerance. True: when the estimate of the
+    distance to the fixed point E_p = sqrt(mean_k (alpha_k |V_k^{p+1} - V_k^p|)^2) < tolerance,
+    the mean taken over the iterated particles after leaving out the fraction
+    ``error_exclude`` of them with the largest alpha_k |dV_k| (tested every ``check_every``
+    iterations, where it needs a sort; the untrimmed E_p is tested every iteration). For a
+    linear contraction with rate 1 - 1/alpha the distance to the fixed point is
+    |dV| / (1 - rate) = alpha |dV| (see ``ViscousPlastic``). error_history[p] (when given)
+    receives E_p untrimmed; the third returned value is the estimate last tested (trimmed
+    where it was).
 
     history[p] receives the rms velocity increment of iteration p over the iterated
     particles; relaxation[k] receives the last alpha_k (mEVP/EVP; 1 where not
@@ -231,6 +247,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
         _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, q)
     residual = 0.0
+    estimate = 0.0
+    scaled = np.zeros(n_real if stop_on_error else 0)   # alpha_k |dV_k| of the last iteration
+    keep = n_active - int(error_exclude * n_active)
     done = 0
     iterations = max_iterations if n_active > 0 else 0
     for it in range(iterations):
@@ -276,6 +295,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             q[i, 2] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         sq = 0.0
+        sq_scaled = 0.0
         for k in prange(n_real):
             if frozen[k]:
                 continue
@@ -301,14 +321,29 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                                             beta, gamma, dt)
             du = un - uv[k, 0]
             dv = vn - uv[k, 1]
-            sq += du * du + dv * dv
+            step_sq = du * du + dv * dv
+            sq += step_sq
+            if stop_on_error:
+                scaled[k] = beta * math.sqrt(step_sq)
+                sq_scaled += beta * beta * step_sq
             uv[k, 0] = un
             uv[k, 1] = vn
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
         residual = math.sqrt(sq / max(n_active, 1))
         history[it] = residual
         done = it + 1
-        if method == MEVP and done >= min_iterations and residual < tolerance:
+        if stop_on_error:
+            estimate = math.sqrt(sq_scaled / max(n_active, 1))
+            if error_history is not None:
+                error_history[it] = estimate
+            if method == MEVP and done >= min_iterations:
+                if estimate < tolerance:
+                    break
+                if keep < n_active and done % check_every == 0:
+                    estimate = _trimmed_rms(scaled, frozen, n_active, keep)
+                    if estimate < tolerance:
+                        break
+        elif method == MEVP and done >= min_iterations and residual < tolerance:
             break
         if method == EXPLICIT:
             break
@@ -318,7 +353,23 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     for i in range(n_all):
         u[i] = uv[i, 0]
         v[i] = uv[i, 1]
-    return done, residual
+    return done, residual, estimate
+
+
+@njit(cache=True)
+def _trimmed_rms(scaled, frozen, n_active, keep):
+    """sqrt(mean of the ``keep`` smallest scaled[k]^2 over the particles not frozen)."""
+    values = np.empty(n_active)
+    j = 0
+    for k in range(scaled.shape[0]):
+        if not frozen[k]:
+            values[j] = scaled[k]
+            j += 1
+    values.sort()
+    total = 0.0
+    for i in range(keep):
+        total += values[i] * values[i]
+    return math.sqrt(total / max(keep, 1))
 
 
 @njit(cache=True, fastmath=PAIR_SUM_FASTMATH, inline="always")
@@ -424,6 +475,33 @@ class ViscousPlastic:
         converged to; 0 iterates every particle. 1e-4 m/s, below the velocity error the
         default tolerance leaves (rms 1.4e-4 m/s on the Bohai storm), leaves out a quarter
         of the Bohai particles instead of 4 % (docs/bench/mevp-active-set.md).
+    stopping: mEVP only: "increment" (the default): stop when the rms velocity increment
+        r_p = rms_k |V_k^{p+1} - V_k^p| < tolerance. "error": stop when the rms error estimate
+        E_p = rms_k alpha_k |V_k^{p+1} - V_k^p| < error_tolerance. Each pseudo-iteration moves
+        the stress 1/alpha of the way to sigma(V^p); for a linear contraction
+        e^{p+1} = (1 - 1/alpha) e^p the distance to the fixed point is
+        |V^{p+1} - V^p| / (1 - (1 - 1/alpha)) = alpha |V^{p+1} - V^p| (the linearised mEVP
+        iteration with alpha = beta >> 1 contracts at about that rate: Kimmritz, Danilov and
+        Losch 2015, J. Comput. Phys. 296, 90), so E_p estimates the velocity error
+        and r_p understates it by about alpha (745 median on the Bohai storm at 1 km,
+        60 s). ``tolerance`` keeps its meaning (the increment) and stays the default of
+        ``active_set_bound``. The rms over particles does not stall on a small cluster
+        that does not settle (docs/bench/mevp-relaxation.md); the cap is max_iterations.
+    error_tolerance: m/s, the bound on E_p for stopping = "error" (5e-5; with
+        alpha_scale = 0.2 matches or beats the increment rule at 1e-6 m/s on the Bohai storm
+        and the seed case, docs/bench/mevp-relaxation.md).
+    error_exclude: stopping = "error" only: fraction of the iterated particles with the
+        largest alpha_k |dV_k| left out of E_p, tested every ``error_check_every``
+        iterations (0.01: the setting of every check in docs/bench/mevp-relaxation.md;
+        0 tests the plain rms only).
+    error_check_every: iterations between the tests of the trimmed E_p (10; it needs a sort).
+    fallback_alpha_scale: stopping = "error" with alpha_scale below it only: a solve that
+        ends at the cap with E_p above error_tolerance is redone from the step's start
+        with this c~ (0.5, the default c~; None: never). Below the stability margin of
+        the SPH operator (between 0.1 and 0.15 on the Bohai storm, above 0.25 in a tidal
+        coastal cell at dt 1800-3600 s and near 0.2 on the 1 km ridging strip) the
+        iteration does not settle; the larger c~ does (docs/bench/mevp-relaxation.md,
+        checks (b) and (c)). The iterations returned are both solves'.
     """
 
     method: str = "mevp"
@@ -440,6 +518,11 @@ class ViscousPlastic:
     uniform_alpha: bool = False
     wall_reaction: bool = True
     active_set_bound: float | None = None
+    stopping: str = "increment"
+    error_tolerance: float = 5e-5
+    error_exclude: float = 0.01
+    fallback_alpha_scale: float | None = 0.5
+    error_check_every: int = 10
 
     name = "viscous-plastic"
     needs_stress = True
@@ -455,6 +538,17 @@ class ViscousPlastic:
                 raise ValueError(f"ViscousPlastic.{name} must be >= 1, got {getattr(self, name)!r}")
         if self.active_set_bound is not None and not self.active_set_bound >= 0:
             raise ValueError(f"ViscousPlastic.active_set_bound must be >= 0 m/s, got {self.active_set_bound!r}")
+        if self.stopping not in STOPPING:
+            raise ValueError(f"ViscousPlastic.stopping must be one of {sorted(STOPPING)}, got {self.stopping!r}")
+        if not self.error_tolerance > 0:
+            raise ValueError(f"ViscousPlastic.error_tolerance must be > 0 m/s, got {self.error_tolerance!r}")
+        if not 0.0 <= self.error_exclude < 0.5:
+            raise ValueError(f"ViscousPlastic.error_exclude must be in [0, 0.5), got {self.error_exclude!r}")
+        if self.fallback_alpha_scale is not None and not self.fallback_alpha_scale > 0:
+            raise ValueError(f"ViscousPlastic.fallback_alpha_scale must be > 0 or None, got "
+                             f"{self.fallback_alpha_scale!r}")
+        if int(self.error_check_every) < 1:
+            raise ValueError(f"ViscousPlastic.error_check_every must be >= 1, got {self.error_check_every!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
 
@@ -497,7 +591,10 @@ class ViscousPlastic:
         Returns (iterations, rms residual in m/s over the iterated particles, warnings).
         ``stats``, when given, receives "active" and "inactive" (particle counts) and
         "largest_inactive_bound" (m/s, the largest dt B_k left at free drift; 0 when
-        none). Raises UnstableError for the explicit method above its stability limit."""
+        none), "error_estimate" (m/s, the E_p last tested; NaN for the increment rule),
+        "error_history" (E_p of every iteration of the last solve) and
+        "fallback_iterations" (iterations of a solve redone at ``fallback_alpha_scale``; 0
+        when none). Raises UnstableError for the explicit method above its stability limit."""
         warnings: list[str] = []
         code = METHODS[self.method]
         if code == EXPLICIT:
@@ -522,18 +619,50 @@ class ViscousPlastic:
             stats["inactive"] = int(inactive.size)
             stats["largest_inactive_bound"] = float(bound[inactive].max()) if inactive.size else 0.0
         kernel = pseudo_iterations if numba.get_num_threads() > 1 else pseudo_iterations_serial
-        done, residual = kernel(
-            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
-            work.smoothing_length, work.floe_thickness, work.strength,
-            work.s11, work.s22, work.s12,
-            work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
-            work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
-            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
-            params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
-            self.alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-            int(self.min_iterations), iterations, self.tolerance, history, relaxation, inactive,
-            bool(self.uniform_alpha))
-        if code == MEVP and active.size and residual >= self.tolerance:
+        on_error = code == MEVP and self.stopping == "error"
+        limit = self.error_tolerance if on_error else self.tolerance
+        error_history = np.zeros(history.shape[0])
+        retry = on_error and self.fallback_alpha_scale is not None and self.fallback_alpha_scale > self.alpha_scale
+        if retry:
+            start = [a.copy() for a in (work.u, work.v, work.s11, work.s22, work.s12)]
+
+        def run(alpha_scale):
+            return kernel(
+                code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
+                work.smoothing_length, work.floe_thickness, work.strength,
+                work.s11, work.s22, work.s12,
+                work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
+                work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
+                work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
+                params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
+                alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
+                int(self.min_iterations), iterations, limit, history, relaxation, inactive,
+                bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
+                int(self.error_check_every))
+
+        done, residual, estimate = run(self.alpha_scale)
+        if retry and active.size and not estimate < self.error_tolerance:
+            # the smaller c~ did not settle (below the stability margin of this state):
+            # the step again from its start with the fallback c~
+            for target, saved in zip((work.u, work.v, work.s11, work.s22, work.s12), start):
+                target[...] = saved
+            first = done
+            done, residual, estimate = run(float(self.fallback_alpha_scale))
+            warnings.append(f"mEVP error estimate did not reach {self.error_tolerance:g} m/s in {first} "
+                            f"iterations at alpha_scale {self.alpha_scale:g}; redone at "
+                            f"{self.fallback_alpha_scale:g}")
+            if stats is not None:
+                stats["fallback_iterations"] = first
+            done += first
+        if stats is not None:
+            stats["error_estimate"] = float(estimate) if on_error else float("nan")
+            stats["error_history"] = error_history[:done].copy()
+        if stats is not None and "fallback_iterations" not in stats:
+            stats["fallback_iterations"] = 0
+        if on_error and active.size and not estimate < self.error_tolerance:
+            warnings.append(f"mEVP stopped at {done} iterations with error estimate {estimate:.3g} m/s "
+                            f"above error tolerance {self.error_tolerance:g} m/s")
+        elif code == MEVP and not on_error and active.size and residual >= self.tolerance:
             warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
                             f"above tolerance {self.tolerance:g} m/s")
         if not np.isfinite(residual):
