@@ -129,6 +129,20 @@ class Numerics(_Section):
         description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s (1e-6: on the "
                     "seed case's 96 h Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
+    mevp_stopping: Literal["increment", "error"] = Field(
+        "increment", description="mEVP stopping rule: the rms velocity increment below mevp_tolerance (default), or "
+                                 "the error estimate rms(alpha_k |dV_k|) below mevp_error_tolerance "
+                                 "(docs/bench/mevp-relaxation.md; 1.6-1.9x fewer iterations on the Bohai storm with "
+                                 "mevp_alpha_scale 0.2, but 2-4x the cost on the ridging and Mehlmann cases).")
+    mevp_error_tolerance: float = Field(
+        5e-5, gt=0.0, le=1.0,
+        description="Bound on the mEVP error estimate, m/s, with mevp_stopping = 'error' (5e-5: the seed case at 6 h "
+                    "within 0.54% of its reference; 2e-4 gives 3.7%, docs/bench/mevp-relaxation.md).")
+    mevp_alpha_scale: float = Field(
+        0.5, gt=0.0, le=2.0,
+        description="c~ of the adaptive mEVP relaxation alpha_k = c~ pi sqrt(c zeta dt / (M l^2)) (0.5, Kimmritz et "
+                    "al. 2016; 0.2 with the error rule, whose capped solves are redone at 0.5; the iteration stalls "
+                    "near 0.1-0.15 at 1 km).")
     evp_subcycles: int = Field(120, ge=10, le=10000, description="EVP subcycles per step (Hunke 1997: 120-240).")
     gradient_correction: bool = Field(
         True, description="Bonet-Lok kernel-gradient correction (on: the seed case's largest error against its "

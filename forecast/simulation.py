@@ -563,7 +563,9 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     else:
         try:
             rheology = make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
-                                     max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles)
+                                     max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
+                                     stopping=num.mevp_stopping, error_tolerance=num.mevp_error_tolerance,
+                                     alpha_scale=num.mevp_alpha_scale)
         except ValueError as exc:
             raise SceneError("numerics", str(exc)) from None
     dynamics = DynamicsModel(params, rheology, kernel=num.kernel, gradient_correction=num.gradient_correction,

@@ -136,3 +136,16 @@ def test_mevp_active_set_is_counted_for_run_json(inputs_dir):
     strong, _ = _run(inputs_dir, steps=3)
     record = strong.book.as_dict()["skips"]["mevp_active_set"]
     assert record["status"] == "not applied" and record["iterated_particle_steps"] == 3 * strong.state.n_alive
+
+
+def test_mevp_stopping_keys_reach_the_solver(inputs_dir):
+    """numerics.mevp_stopping / mevp_error_tolerance / mevp_alpha_scale select the
+    error-estimate stopping rule of docs/bench/mevp-relaxation.md; a bad value names its key."""
+    model, _ = _model(inputs_dir, 'numerics.mevp_stopping="error"', "numerics.mevp_error_tolerance=1e-4",
+                      "numerics.mevp_alpha_scale=0.2")
+    rheology = model.dynamics.rheology
+    assert (rheology.stopping, rheology.error_tolerance, rheology.alpha_scale) == ("error", 1e-4, 0.2)
+    default, _ = _model(inputs_dir)
+    assert (default.dynamics.rheology.stopping, default.dynamics.rheology.alpha_scale) == ("increment", 0.5)
+    with pytest.raises(Exception, match="mevp_stopping"):
+        load_scene(inputs_dir / "scene.toml", ['numerics.mevp_stopping="residual"'])
