@@ -415,6 +415,7 @@ def _fixed_stresses(index, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, c
 
 # one thread (small particle sets): no thread-pool launch per prange loop
 pseudo_iterations_serial = serial_twin(pseudo_iterations, fastmath=PAIR_SUM_FASTMATH)
+stress_speed_bounds_serial = serial_twin(stress_speed_bounds)
 
 
 @njit(cache=True, parallel=True)
@@ -578,7 +579,10 @@ class ViscousPlastic:
         if ghost_offset is None:
             ghost_offset = self._ghost_offset(work)
         ecc_inv2 = params.ellipse_ratio ** -2
-        bound = stress_speed_bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
+        # the one-thread twin for small sets (as pseudo_iterations): each particle's sum is
+        # the same arithmetic, so the bounds are bit-identical, without two pool launches
+        bounds = stress_speed_bounds if numba.get_num_threads() > 1 else stress_speed_bounds_serial
+        bound = bounds(n, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass,
                                     work.mass_density, work.strength, work.ghost_parent, ghost_offset,
                                     work.bx, work.by, ecc_inv2, float(dt))
         quiet = bound <= threshold

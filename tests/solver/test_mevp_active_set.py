@@ -16,7 +16,7 @@ from solver.model import DynamicsModel
 from solver.momentum import free_drift_update
 from solver.params import IceParams
 from solver.rheology import make_rheology
-from solver.rheology.viscous_plastic import stress_speed_bounds, viscous_plastic_stress
+from solver.rheology.viscous_plastic import stress_speed_bounds, stress_speed_bounds_serial, viscous_plastic_stress
 from solver.sph import stress_divergence_all, velocity_gradients
 
 SPACING = 1000.0
@@ -177,6 +177,16 @@ def test_bound_direct_sum():
         expected = DT * np.sum(grad * np.maximum(work.mass[j], work.mass[k]) * (weight[j] + weight[k]))
         # c_e from 2e5 samples of the curve (relative error ~1e-10) and m_j |grad W| / m_j: 1e-9
         assert bound[k] == pytest.approx(expected, rel=1e-9)
+
+
+def test_serial_bounds_equal_the_parallel_kernel():
+    """The one-thread twin used for small sets gives the parallel kernel's bounds bit for
+    bit (each particle's sum is the same arithmetic in the same order)."""
+    model, rheology, work = _workspace(1e-4)
+    args = (work.n_real, work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.mass, work.mass_density,
+            work.strength, work.ghost_parent, rheology._ghost_offset(work), work.bx, work.by,
+            model.params.ellipse_ratio ** -2, DT)
+    np.testing.assert_array_equal(stress_speed_bounds_serial(*args), stress_speed_bounds(*args))
 
 
 def test_negative_bound_refused():
