@@ -24,8 +24,10 @@ multiples of it. Each dynamics step is k dt_0 with the integer
 - forcing time scale (b): the free-drift velocity u_fd = U_w + alpha W (free drift
   without Coriolis, Leppaeranta 2011, The Drift of Sea Ice, 2nd ed.; alpha = sqrt(rho_a
   C_a / (rho_w C_w)), the Nansen number, about 0.017 with the default drags) is the
-  velocity the forcing asks of the ice. Its change over the candidate window T = K dt_0
-  is sampled from the readers at both ends, and the water's exact time
+  velocity the forcing asks of the ice. Its change over the stretch T to the next
+  boundary (output, thermodynamic step or end; at most dt_thermodynamics) is sampled
+  from the readers at both ends once per stretch, for every step starting in it
+  (``_forcing_bounds``), and the water's exact time
   rate (``Environment.water_velocity``: tidal harmonics, ocean slices) at its start:
 
       r = max_particles max(|u_fd(t+T) - u_fd(t)| / T, |dU_w/dt(t)|) / max(|u_fd(t)|, S)     (1/s)
@@ -128,7 +130,8 @@ class AdaptiveSteps:
                 "response": self.response, "deformation_change": self.deformation_change,
                 "base_dt_s": self.base_dt, "deformation_rate_per_s": -1.0, "largest_deformation_rate_per_s": 0.0,
                 "steps": 0, "base_steps": 0, "largest_factor": 1, "factor_counts": {},
-                "limited_by": {name: 0 for name in LIMITS}, "last_factor": 1, "ceiling": self.max_factor}
+                "limited_by": {name: 0 for name in LIMITS}, "last_factor": 1, "ceiling": self.max_factor,
+                "forcing_evaluations": 0, "forcing_evaluation": None}
 
     @staticmethod
     def record(book) -> dict:
@@ -147,14 +150,49 @@ class AdaptiveSteps:
                                                                         deformation * self.base_dt)
         window = min(bounds.values())
         if window > 1:   # the bounds that sample the forcing only when the cheap ones leave room
-            bounds.update(self._physical_bounds(model, iteration, window))
+            bounds.update(self._forcing_bounds(model, iteration, window, bounds["room"]))
         k = max(1, min(bounds.values()))
         limit = min(bounds, key=lambda name: (bounds[name], LIMITS.index(name)))
         rec["limited_by"][limit] += 1
         return int(k)
 
+    def _forcing_bounds(self, model, iteration: int, window: int, room: int) -> dict:
+        """k_cfl, k_forcing (and k_response) for a step from base iteration ``iteration``.
+
+        Without the drag-response bound the forcing is sampled once per stretch between
+        two boundaries (outputs, thermodynamic steps: ``room`` base steps, at most
+        dt_thermodynamics), over the whole stretch, and its k_forcing and free-drift CFL
+        rate serve every step that starts inside it (kept in the record, so a resumed run
+        decides alike). Over a stretch of at most 600 s (both samples) a tidal rate changes
+        by at most omega T = 8 % (M2), and a reader's linear interpolation between hourly
+        slices has one rate per slice, which the chord over the stretch includes. The ice's
+        own CFL rate max |u| / l is taken at every step."""
+        if self.response > 0:
+            out = self._physical_bounds(model, iteration, window)
+            out.pop("drift_cfl_rate_per_s", None)
+            return out
+        rec = self.record(model.book)
+        kept = rec.get("forcing_evaluation")
+        if kept is None or not kept["from"] <= iteration < kept["until"]:
+            span = max(window, int(room))
+            out = self._physical_bounds(model, iteration, span)
+            if not out:
+                return {}
+            kept = {"from": int(iteration), "until": int(iteration + span), "forcing": int(out["forcing"]),
+                    "drift_cfl_rate_per_s": float(out["drift_cfl_rate_per_s"])}
+            rec["forcing_evaluation"] = kept
+            rec["forcing_evaluations"] = int(rec.get("forcing_evaluations", 0)) + 1
+        st = model.state
+        alive = st.alive
+        if not alive.any():
+            return {}
+        ice_rate = float(np.max(np.hypot(st.u[alive], st.v[alive]) / st.smoothing_length[alive]))
+        rate = max(ice_rate, float(kept["drift_cfl_rate_per_s"]))
+        return {"forcing": int(kept["forcing"]), "cfl": _floor_steps(self.cfl, rate * self.base_dt)}
+
     def _physical_bounds(self, model, iteration: int, window: int) -> dict:
-        """k_cfl, k_forcing and k_response over a candidate window of ``window`` base steps."""
+        """k_cfl, k_forcing and k_response over a candidate window of ``window`` base steps
+        (and the free-drift part of the CFL rate, max |u_fd| / l, 1/s)."""
         st = model.state
         alive = st.alive
         if not alive.any():
@@ -175,6 +213,7 @@ class AdaptiveSteps:
         out = {"forcing": _floor_steps(self.forcing_change, relative * self.base_dt)}
         speed = np.maximum(np.hypot(st.u[alive], st.v[alive]), speed_fd)
         out["cfl"] = _floor_steps(self.cfl, float(np.max(speed / st.smoothing_length[alive])) * self.base_dt)
+        out["drift_cfl_rate_per_s"] = float(np.max(speed_fd / st.smoothing_length[alive]))
         if self.response > 0:
             # velocities compare in the east/north frame: the ice's (x, y) rotated back
             angle = model.rotation(lon, lat)
