@@ -54,6 +54,9 @@ def test_adaptive_steps_trigger_and_are_recorded(runs):
     assert rec["largest_factor"] <= 10
     fixed = _skips(runs / "fixed")
     assert ADAPTIVE not in fixed and THERMO not in fixed   # factors of 1: nothing attached
+    # the forcing is sampled once per stretch between thermodynamic times (600 s: 12 in 2 h),
+    # not once per step
+    assert 0 < rec["forcing_evaluations"] <= 12 < rec["steps"]
 
 
 def test_adaptive_run_keeps_output_times_and_stays_close(runs):
