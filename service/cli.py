@@ -5,6 +5,7 @@ file, variable or key; 1 any other failure.
 """
 from __future__ import annotations
 
+import gc
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -153,12 +154,28 @@ def _single_forecast_without_dask() -> None:
         sys.modules["dask"] = None
 
 
+def _exit_without_final_collection() -> None:
+    """Move every live object to the collector's permanent generation before the process
+    exits after ``icedrift run``.
+
+    At shutdown CPython runs a full cyclic collection over everything the run loaded
+    (numba's compiled kernels and types, xarray, matplotlib): 0.48 s of the seed case's
+    5.4 s, measured with py-spy (``gc_collect_main`` in the last samples) and by timing
+    the exit with and without this (0.06 s). Frozen objects are not collected; the
+    operating system frees the memory. Everything the run writes is closed by the
+    pipeline before it returns (forecast.pipeline), so no finaliser is needed for it."""
+    gc.freeze()
+
+
 def main() -> None:
-    if sys.argv[1:2] == ["run"]:
+    single = sys.argv[1:2] == ["run"]
+    if single:
         _single_forecast_without_dask()
     try:
         app()
     except SystemExit:
+        if single:
+            _exit_without_final_collection()
         raise
     except BaseException as exc:  # noqa: BLE001
         if isinstance(exc, UserError):
