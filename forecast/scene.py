@@ -130,19 +130,21 @@ class Numerics(_Section):
                     "seed case's 96 h Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
     mevp_stopping: Literal["increment", "error"] = Field(
-        "increment", description="mEVP stopping rule: the rms velocity increment below mevp_tolerance (default), or "
-                                 "the error estimate rms(alpha_k |dV_k|) below mevp_error_tolerance "
-                                 "(docs/bench/mevp-relaxation.md; 1.6-1.9x fewer iterations on the Bohai storm with "
-                                 "mevp_alpha_scale 0.2, but 2-4x the cost on the ridging and Mehlmann cases).")
-    mevp_error_tolerance: float = Field(
-        5e-5, gt=0.0, le=1.0,
-        description="Bound on the mEVP error estimate, m/s, with mevp_stopping = 'error' (5e-5: the seed case at 6 h "
-                    "within 0.54% of its reference; 2e-4 gives 3.7%, docs/bench/mevp-relaxation.md).")
-    mevp_alpha_scale: float = Field(
-        0.5, gt=0.0, le=2.0,
-        description="c~ of the adaptive mEVP relaxation alpha_k = c~ pi sqrt(c zeta dt / (M l^2)) (0.5, Kimmritz et "
-                    "al. 2016; 0.2 with the error rule, whose capped solves are redone at 0.5; the iteration stalls "
-                    "near 0.1-0.15 at 1 km).")
+        "error", description="mEVP stopping rule: the error estimate rms(alpha_k |dV_k|) below mevp_error_tolerance "
+                             "(default: on the seed case's 96 h Pareto front, 4.6% of the reference at 12% less cost "
+                             "than the increment rule; the Bohai storm's first hour 36% fewer iterations; "
+                             "docs/bench/pareto.md, docs/bench/mevp-relaxation.md), or the rms velocity increment "
+                             "below mevp_tolerance (the rule before, which understates the error by about alpha).")
+    mevp_error_tolerance: float | None = Field(
+        None, gt=0.0, le=1.0,
+        description="Bound on the mEVP error estimate, m/s, with mevp_stopping = 'error'; unset: 50 x mevp_tolerance "
+                    "(5e-5 at the default, the bound measured in docs/bench/mevp-relaxation.md; 2e-4 puts the "
+                    "seed case at 3.7% of its reference at 6 h).")
+    mevp_alpha_scale: float | None = Field(
+        None, gt=0.0, le=2.0,
+        description="c~ of the adaptive mEVP relaxation alpha_k = c~ pi sqrt(c zeta dt / (M l^2)); unset: 0.2 with "
+                    "the error rule (its capped solves are redone at 0.5; the iteration stalls near 0.1-0.15 at 1 km) "
+                    "and 0.5 with the increment rule (Kimmritz et al. 2016).")
     evp_subcycles: int = Field(120, ge=10, le=10000, description="EVP subcycles per step (Hunke 1997: 120-240).")
     gradient_correction: bool = Field(
         True, description="Bonet-Lok kernel-gradient correction (on: the seed case's largest error against its "
@@ -211,6 +213,17 @@ class Numerics(_Section):
     def coarsening_cap(self) -> int:
         """The thermodynamics coarsening's cap: thermo_max_coarsening, at most one day of column steps."""
         return max(1, min(self.thermo_max_coarsening, int(86400.0 // self.dt_thermodynamics)))
+
+    def mevp_error_bound(self) -> float:
+        """The error rule's bound (m/s): mevp_error_tolerance, or 50 x mevp_tolerance when unset
+        (so a tighter mevp_tolerance tightens either rule)."""
+        return self.mevp_error_tolerance if self.mevp_error_tolerance is not None else 50.0 * self.mevp_tolerance
+
+    def mevp_relaxation(self) -> float:
+        """c~: mevp_alpha_scale, or 0.2 with the error rule and 0.5 with the increment rule when unset."""
+        if self.mevp_alpha_scale is not None:
+            return self.mevp_alpha_scale
+        return 0.2 if self.mevp_stopping == "error" else 0.5
 
     def step_factor_cap(self) -> int:
         """The adaptive step's cap: dt_max_factor, at most 3600 s / dt_dynamics (at least 1)."""

@@ -564,8 +564,8 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
         try:
             rheology = make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
                                      max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
-                                     stopping=num.mevp_stopping, error_tolerance=num.mevp_error_tolerance,
-                                     alpha_scale=num.mevp_alpha_scale)
+                                     stopping=num.mevp_stopping, error_tolerance=num.mevp_error_bound(),
+                                     alpha_scale=num.mevp_relaxation())
         except ValueError as exc:
             raise SceneError("numerics", str(exc)) from None
     dynamics = DynamicsModel(params, rheology, kernel=num.kernel, gradient_correction=num.gradient_correction,

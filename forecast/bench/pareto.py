@@ -55,7 +55,9 @@ class Variant:
 
 #: the fixed-step and the adaptive runs of forecast.timestep (docs/bench/adaptive-steps.md)
 FIXED_STEPS = ("numerics.dt_max_factor=1", "numerics.thermo_max_coarsening=1")
-REFERENCE_SETS = ("numerics.dt_dynamics=10", "numerics.mevp_tolerance=1e-9", "numerics.mevp_max_iterations=5000",
+#: the reference converges on the increment rule (c~ 0.5: no stall at a tight tolerance)
+REFERENCE_SETS = ("numerics.dt_dynamics=10", 'numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-9",
+                  "numerics.mevp_max_iterations=5000",
                   "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer") + FIXED_STEPS
 
 SEED_VARIANTS = (
@@ -68,7 +70,8 @@ SEED_VARIANTS = (
     Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
     Variant("mEVP tol 1e-4", ("numerics.mevp_tolerance=1e-4",)),
     Variant("mEVP tol 1e-5", ("numerics.mevp_tolerance=1e-5",)),
-    Variant("mEVP tol 1e-8", ("numerics.mevp_tolerance=1e-8", "numerics.mevp_max_iterations=2000")),
+    Variant("mEVP tol 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
+                              "numerics.mevp_max_iterations=2000")),
     Variant("mEVP 50 it", ("numerics.mevp_max_iterations=50",)),
     Variant("EVP 120", ("numerics.rheology_method=evp", "numerics.evp_subcycles=120")),
     Variant("EVP 240", ("numerics.rheology_method=evp", "numerics.evp_subcycles=240")),
@@ -81,6 +84,9 @@ SEED_VARIANTS = (
     Variant("dt 120, no gc", ("numerics.dt_dynamics=120", "numerics.gradient_correction=false")),
     Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
     Variant("fixed dt 60 s", FIXED_STEPS),
+    Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
+    Variant("mEVP error tol 1e-4", ("numerics.mevp_error_tolerance=1e-4",)),
+    Variant("mEVP error tol 2e-5", ("numerics.mevp_error_tolerance=2e-5",)),
     Variant("adaptive, thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
@@ -89,7 +95,8 @@ SEED_VARIANTS = (
 #: the settings compared over the seed's full 96 h (a reference run there costs about 100 CPU s)
 SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
     "default", "dt 30 s", "dt 120 s", "mEVP tol 1e-5", "mEVP tol 1e-8", "mEVP 50 it", "no gradient corr.",
-    "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6"))
+    "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6",
+    "mEVP increment rule 1e-6", "mEVP error tol 1e-4", "mEVP error tol 2e-5"))
 
 SCENES = {
     "seed": (ROOT / "samples" / "liaodong_1999" / "scene.toml", ()),

@@ -130,7 +130,8 @@ def seed_free_edge(quick: bool) -> dict:
         common = hours + light + [f"ice.spacing_deg={spacing:g}"]
         results.update(_one(f"vp_{tag}", common))
         results.update(_one(f"free_drift_{tag}", common + ["physics.rheology=free-drift"]))
-    results.update(_one("vp_d02_tol1e-8", hours + light + ["numerics.mevp_tolerance=1e-8",
+    results.update(_one("vp_d02_tol1e-8", hours + light + ['numerics.mevp_stopping="increment"',
+                                                           "numerics.mevp_tolerance=1e-8",
                                                            "numerics.mevp_max_iterations=5000"]))
     return results
 

@@ -92,7 +92,8 @@ def test_unconverged_mevp_steps_are_redone_and_closer_to_converged(inputs_dir):
     capped, _ = _run(inputs_dir, "numerics.mevp_max_iterations=10", "numerics.max_step_splits=0",
                      "numerics.mevp_adapt_residual=0")
     adapted, _ = _run(inputs_dir, "numerics.mevp_max_iterations=10")
-    converged, _ = _run(inputs_dir, "numerics.mevp_tolerance=1e-9", "numerics.mevp_max_iterations=5000")
+    converged, _ = _run(inputs_dir, 'numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-9",
+                        "numerics.mevp_max_iterations=5000")
     record = adapted.book.as_dict()["skips"]["mevp_step_splitting"]
     assert record["status"] == "applied" and record["adapted_steps"] > 0 and record["substeps_run"] > 0
     assert "mevp_step_splitting" not in capped.book.as_dict()["skips"]
@@ -142,10 +143,13 @@ def test_mevp_stopping_keys_reach_the_solver(inputs_dir):
     """numerics.mevp_stopping / mevp_error_tolerance / mevp_alpha_scale select the
     error-estimate stopping rule of docs/bench/mevp-relaxation.md; a bad value names its key."""
     model, _ = _model(inputs_dir, 'numerics.mevp_stopping="error"', "numerics.mevp_error_tolerance=1e-4",
-                      "numerics.mevp_alpha_scale=0.2")
+                      "numerics.mevp_alpha_scale=0.3")
     rheology = model.dynamics.rheology
-    assert (rheology.stopping, rheology.error_tolerance, rheology.alpha_scale) == ("error", 1e-4, 0.2)
-    default, _ = _model(inputs_dir)
-    assert (default.dynamics.rheology.stopping, default.dynamics.rheology.alpha_scale) == ("increment", 0.5)
+    assert (rheology.stopping, rheology.error_tolerance, rheology.alpha_scale) == ("error", 1e-4, 0.3)
+    # the defaults: the error rule at 50 x mevp_tolerance with c~ 0.2; the increment rule with c~ 0.5
+    default = _model(inputs_dir, "numerics.mevp_tolerance=1e-7")[0].dynamics.rheology
+    assert (default.stopping, default.error_tolerance, default.alpha_scale) == ("error", pytest.approx(5e-6), 0.2)
+    increment = _model(inputs_dir, 'numerics.mevp_stopping="increment"')[0].dynamics.rheology
+    assert (increment.stopping, increment.tolerance, increment.alpha_scale) == ("increment", 1e-6, 0.5)
     with pytest.raises(Exception, match="mevp_stopping"):
         load_scene(inputs_dir / "scene.toml", ['numerics.mevp_stopping="residual"'])
