@@ -126,12 +126,14 @@ class Numerics(_Section):
                             "explicit step (refused where unstable).")
     mevp_tolerance: float = Field(
         1e-6, gt=0.0, le=1.0,
-        description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s (1e-6: on the "
-                    "seed case's 96 h Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
+        description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s, for the increment "
+                    "rule; the error rule's bound is 50 x this unless mevp_error_tolerance is set, and the per-particle "
+                    "active set leaves out particles stress moves by at most this (1e-6: on the seed case's 96 h "
+                    "Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
     mevp_stopping: Literal["increment", "error"] = Field(
         "error", description="mEVP stopping rule: the error estimate rms(alpha_k |dV_k|) below mevp_error_tolerance "
-                             "(default: on the seed case's 96 h Pareto front, 4.6% of the reference at 12% less cost "
+                             "(default: on the seed case's 96 h Pareto front, 4.64% of the reference at 22% less cost "
                              "than the increment rule; the Bohai storm's first hour 36% fewer iterations; "
                              "docs/bench/pareto.md, docs/bench/mevp-relaxation.md), or the rms velocity increment "
                              "below mevp_tolerance (the rule before, which understates the error by about alpha).")
