@@ -25,7 +25,7 @@ multiples of it. Each dynamics step is k dt_0 with the integer
   without Coriolis, Leppaeranta 2011, The Drift of Sea Ice, 2nd ed.; alpha = sqrt(rho_a
   C_a / (rho_w C_w)), the Nansen number, about 0.017 with the default drags) is the
   velocity the forcing asks of the ice. Its change over the stretch T to the next
-  boundary (output, thermodynamic step or end; at most dt_thermodynamics) is sampled
+  boundary (output, thermodynamic step or end; at most 600 s) is sampled
   from the readers at both ends once per stretch, for every step starting in it
   (``_forcing_bounds``), and the water's exact time
   rate (``Environment.water_velocity``: tidal harmonics, ocean slices) at its start:
@@ -98,6 +98,10 @@ H_FLOOR = 0.01
 #: this floor (otherwise tau -> infinity only loosens the bound: the floor keeps it finite)
 DRAG_SPEED_FLOOR = 1e-3
 
+#: s, the longest stretch over which one forcing evaluation serves every step starting in
+#: it (AdaptiveSteps._forcing_bounds): over 600 s an M2 rate changes by at most 8 %
+STRETCH_MAX_S = 600.0
+
 ADAPTIVE = "adaptive_time_step"
 THERMO = "thermodynamics_coarsening"
 #: concentration below which the relative concentration change is taken against this floor
@@ -159,9 +163,10 @@ class AdaptiveSteps:
     def _forcing_bounds(self, model, iteration: int, window: int, room: int) -> dict:
         """k_cfl, k_forcing (and k_response) for a step from base iteration ``iteration``.
 
-        Without the drag-response bound the forcing is sampled once per stretch between
-        two boundaries (outputs, thermodynamic steps: ``room`` base steps, at most
-        dt_thermodynamics), over the whole stretch, and its k_forcing and free-drift CFL
+        Without the drag-response bound the forcing is sampled once per stretch: to the next
+        boundary (outputs, thermodynamic steps: ``room`` base steps) but at most
+        ``STRETCH_MAX_S`` long (never shorter than the candidate window), over the whole
+        stretch, and its k_forcing and free-drift CFL
         rate serve every step that starts inside it (kept in the record, so a resumed run
         decides alike). Over a stretch of at most 600 s (both samples) a tidal rate changes
         by at most omega T = 8 % (M2), and a reader's linear interpolation between hourly
@@ -174,7 +179,7 @@ class AdaptiveSteps:
         rec = self.record(model.book)
         kept = rec.get("forcing_evaluation")
         if kept is None or not kept["from"] <= iteration < kept["until"]:
-            span = max(window, int(room))
+            span = max(window, min(int(room), int(STRETCH_MAX_S // self.base_dt)))
             out = self._physical_bounds(model, iteration, span)
             if not out:
                 return {}
