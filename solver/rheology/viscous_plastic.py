@@ -172,7 +172,7 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                       alpha_scale, stiffness, alpha_min, evp_damping,
                       min_iterations, max_iterations, tolerance, history, relaxation,
                       inactive, uniform_alpha=False, stop_on_error=False, error_history=None,
-                      error_exclude=0.0, check_every=10):
+                      error_exclude=0.0, check_every=10, stall_window=0, stall_factor=1.0):
     """Run the pseudo-iterations of ``method`` in place; returns (iterations, rms
     increment m/s, error estimate m/s).
 
@@ -186,6 +186,14 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     |dV| / (1 - rate) = alpha |dV| (see ``ViscousPlastic``). error_history[p] (when given)
     receives E_p untrimmed; the third returned value is the estimate last tested (trimmed
     where it was).
+
+    Stall (``stop_on_error`` with ``stall_window`` W > 0, mEVP): on the iterations p that are
+    multiples of ``check_every`` with p - W >= ``min_iterations``, stop when
+    m_p > ``stall_factor`` * m_{p-W}, m_p = min_{i <= p} E_i the smallest untrimmed estimate
+    so far: the best estimate has not fallen by that factor over W iterations (the running
+    minimum, so that an E that oscillates while it falls is not taken for a stall). The return then has p below the cap and an estimate at or above the
+    tolerance (the caller redoes the step; ``ViscousPlastic.stall_window``). W = 0 never
+    tests, and the iterations are those without the test.
 
     history[p] receives the rms velocity increment of iteration p over the iterated
     particles; relaxation[k] receives the last alpha_k (mEVP/EVP; 1 where not
@@ -250,6 +258,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     estimate = 0.0
     scaled = np.zeros(n_real if stop_on_error else 0)   # alpha_k |dV_k| of the last iteration
     keep = n_active - int(error_exclude * n_active)
+    watch = stop_on_error and method == MEVP and stall_window > 0
+    least = np.zeros(max_iterations if watch else 0)   # m_p = min_{i <= p} E_i untrimmed (stall test)
     done = 0
     iterations = max_iterations if n_active > 0 else 0
     for it in range(iterations):
@@ -336,6 +346,8 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             estimate = math.sqrt(sq_scaled / max(n_active, 1))
             if error_history is not None:
                 error_history[it] = estimate
+            if watch:
+                least[it] = min(least[it - 1], estimate) if it > 0 else estimate
             if method == MEVP and done >= min_iterations:
                 if estimate < tolerance:
                     break
@@ -343,6 +355,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
                     estimate = _trimmed_rms(scaled, frozen, n_active, keep)
                     if estimate < tolerance:
                         break
+                if (watch and done % check_every == 0 and done - stall_window >= min_iterations
+                        and least[it] > stall_factor * least[it - stall_window]):
+                    break
         elif method == MEVP and done >= min_iterations and residual < tolerance:
             break
         if method == EXPLICIT:
@@ -503,6 +518,22 @@ class ViscousPlastic:
         coastal cell at dt 1800-3600 s and near 0.2 on the 1 km ridging strip) the
         iteration does not settle; the larger c~ does (docs/bench/mevp-relaxation.md,
         checks (b) and (c)). The iterations returned are both solves'.
+    stall_window, stall_factor: with the fallback in force (above), the solve at alpha_scale
+        also ends early, and is redone at fallback_alpha_scale, when its estimate has
+        stalled: m_p > stall_factor * m_{p - stall_window}, m_p = min_{i <= p} E_i the
+        smallest untrimmed E so far, tested every ``error_check_every`` iterations
+        (``pseudo_iterations``). At that rate E falls by at most
+        stall_factor^((max_iterations - p) / stall_window) before the cap (0.95^8 = 0.66
+        from p = 100 at W = 50 and the 500 cap), so a solve more than a factor 1.5 above its
+        bound cannot reach it unless the iteration speeds up. W = 50, q = 0.95 are chosen on
+        the E_p histories of the 1-D ridging case and the Mehlmann box at c~ 0.2
+        (docs/bench/mevp-relaxation.md, "Stall detection"): they flag 1,397 of the 1,398
+        ridging solves that end at the cap above their bound (median at 100 iterations
+        instead of 500), 16 of the 762 that meet it (2 %, redone at the larger c~: dearer,
+        not wrong), and none of the 15 Mehlmann solves that meet it, where E falls slowly
+        but steadily (W = 30, q = 0.9 flags 2; the plain E_p in place of m_p flags 27
+        ridging solves and 4 Mehlmann ones that meet the bound). The solve at the fallback c~ is not tested: it runs to
+        its bound or the cap as before. stall_window = 0: never (the cap only).
     """
 
     method: str = "mevp"
@@ -524,6 +555,8 @@ class ViscousPlastic:
     error_exclude: float = 0.01
     fallback_alpha_scale: float | None = 0.5
     error_check_every: int = 10
+    stall_window: int = 50
+    stall_factor: float = 0.95
 
     name = "viscous-plastic"
     needs_stress = True
@@ -550,6 +583,10 @@ class ViscousPlastic:
                              f"{self.fallback_alpha_scale!r}")
         if int(self.error_check_every) < 1:
             raise ValueError(f"ViscousPlastic.error_check_every must be >= 1, got {self.error_check_every!r}")
+        if int(self.stall_window) < 0:
+            raise ValueError(f"ViscousPlastic.stall_window must be >= 0, got {self.stall_window!r}")
+        if not 0.0 < self.stall_factor <= 1.0:
+            raise ValueError(f"ViscousPlastic.stall_factor must be in (0, 1], got {self.stall_factor!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
 
@@ -598,7 +635,8 @@ class ViscousPlastic:
         none), "error_estimate" (m/s, the E_p last tested; NaN for the increment rule),
         "error_history" (E_p of every iteration of the last solve) and
         "fallback_iterations" (iterations of a solve redone at ``fallback_alpha_scale``; 0
-        when none). Raises UnstableError for the explicit method above its stability limit."""
+        when none) and "stalled" (True where the first solve ended on the stall test of
+        ``stall_window``, before the cap). Raises UnstableError for the explicit method above its stability limit."""
         warnings: list[str] = []
         code = METHODS[self.method]
         if code == EXPLICIT:
@@ -630,7 +668,7 @@ class ViscousPlastic:
         if retry:
             start = [a.copy() for a in (work.u, work.v, work.s11, work.s22, work.s12)]
 
-        def run(alpha_scale):
+        def run(alpha_scale, stall_window=0):
             return kernel(
                 code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
                 work.smoothing_length, work.floe_thickness, work.strength,
@@ -642,9 +680,12 @@ class ViscousPlastic:
                 alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
                 int(self.min_iterations), iterations, limit, history, relaxation, inactive,
                 bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
-                int(self.error_check_every))
+                int(self.error_check_every), int(stall_window), float(self.stall_factor))
 
-        done, residual, estimate = run(self.alpha_scale)
+        done, residual, estimate = run(self.alpha_scale, int(self.stall_window) if retry else 0)
+        stalled = retry and active.size > 0 and done < iterations and not estimate < self.error_tolerance
+        if stats is not None:
+            stats["stalled"] = bool(stalled)
         if retry and active.size and not estimate < self.error_tolerance:
             # the smaller c~ did not settle (below the stability margin of this state):
             # the step again from its start with the fallback c~
@@ -652,7 +693,8 @@ class ViscousPlastic:
                 target[...] = saved
             first = done
             done, residual, estimate = run(float(self.fallback_alpha_scale))
-            warnings.append(f"mEVP error estimate did not reach {self.error_tolerance:g} m/s in {first} "
+            how = "stalled above" if stalled else "did not reach"
+            warnings.append(f"mEVP error estimate {how} {self.error_tolerance:g} m/s in {first} "
                             f"iterations at alpha_scale {self.alpha_scale:g}; redone at "
                             f"{self.fallback_alpha_scale:g}")
             if stats is not None:

@@ -150,3 +150,56 @@ def test_fallback_redoes_the_step_from_its_start(case):
                                                            **options)
     assert done_none == 20 and stats_none["fallback_iterations"] == 0
     assert not any("redone" in m for m in warnings_none)
+
+
+STALL_CAP = 2000   # long enough that the stall test, not the cap, ends the stalling solve below
+
+
+def test_no_stall_leaves_the_solve_bit_identical(case):
+    """Where E keeps falling, the stall test never fires: the c~ 0.2 solve to 1e-4 m/s
+    (321 iterations, E oscillating as it falls) gives the same iterations and bit-identical
+    fields with the default stall_window as with the test off (stall_window = 0)."""
+    options = dict(stopping="error", alpha_scale=0.2, error_tolerance=1e-4, max_iterations=STALL_CAP)
+    w, done, _, warnings, stats, _ = _solve(case, **options)
+    off, done_off, _, warnings_off, stats_off, _ = _solve(case, stall_window=0, **options)
+    # the test was evaluated: at least one multiple of 10 with p - W >= min_iterations
+    assert done >= case[1].min_iterations + 50 + 10
+    assert done == done_off < STALL_CAP and not warnings and not warnings_off
+    assert not stats["stalled"] and stats["fallback_iterations"] == 0
+    for name in ("u", "v", "s11", "s22", "s12"):
+        assert np.array_equal(getattr(w, name), getattr(off, name)), name
+    assert np.array_equal(stats["error_history"], stats_off["error_history"])
+
+
+def test_stall_ends_the_first_solve_and_redoes_it(case):
+    """At 1e-8 m/s the patch's E stalls near 1e-4 m/s (the reference's own wander): the
+    c~ 0.2 solve stops at the first multiple of 10 where the running minimum m_p of E is
+    above 0.95 m_{p-50} (predicted from the same solve with the test off), well before
+    the cap, and the step is redone from its start at c~ 0.5, bit-identical to a direct
+    solve there (the fallback solve is not tested for a stall)."""
+    options = dict(stopping="error", error_tolerance=1e-8, max_iterations=STALL_CAP)
+    _, _, _, _, plain, _ = _solve(case, alpha_scale=0.2, stall_window=0, fallback_alpha_scale=None, **options)
+    least = np.minimum.accumulate(plain["error_history"])
+    base = case[1]
+    predicted = next(p for p in range(10, STALL_CAP + 1, 10)
+                     if p - 50 >= base.min_iterations and least[p - 1] > 0.95 * least[p - 51])
+    assert predicted < STALL_CAP // 2
+    w, done, _, warnings, stats, _ = _solve(case, alpha_scale=0.2, **options)
+    direct, done_direct, *_ = _solve(case, alpha_scale=0.5, **options)
+    assert stats["stalled"] and stats["fallback_iterations"] == predicted
+    assert done == predicted + done_direct
+    assert any("stalled above" in m and "redone at 0.5" in m for m in warnings)
+    for name in ("u", "v", "s11", "s22", "s12"):
+        assert np.array_equal(getattr(w, name), getattr(direct, name)), name
+        assert np.all(np.isfinite(getattr(w, name))), name
+
+
+def test_stall_needs_the_fallback_and_settings_are_checked(case):
+    """Without a fallback (None) the stall test is off and the solve runs to the cap, as
+    before; bad stall settings are refused."""
+    options = dict(stopping="error", alpha_scale=0.2, error_tolerance=1e-8, max_iterations=600)
+    _, done, _, _, stats, _ = _solve(case, fallback_alpha_scale=None, **options)
+    assert done == 600 and not stats["stalled"]
+    for bad in ({"stall_window": -1}, {"stall_factor": 0.0}, {"stall_factor": 1.5}):
+        with pytest.raises(ValueError):
+            make_rheology("viscous-plastic", **bad)
