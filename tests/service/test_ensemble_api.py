@@ -185,8 +185,16 @@ def test_cancel_a_running_ensemble(server, finished):
     body = client.get(path).json()
     assert body["status"] == "cancelled" and body["ensemble"]["done"] < 4
     # the worker process stopped by itself (members cancelled on the cluster), not killed after the grace period
-    lines = [line for line in server.log().splitlines() if forecast_id in line]
-    assert any("run cancelled" in line for line in lines), lines[-5:]
+    # the worker logs before it exits and the pool removes the folder after; the wait only
+    # covers a loaded machine's scheduling of the two processes' writes to the one log
+    deadline = time.monotonic() + 10.0
+    while True:
+        lines = [line for line in server.log().splitlines() if forecast_id in line]
+        if any("run cancelled" in line for line in lines) or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    worker_lines = [line for line in lines if '"path"' not in line]   # not the access log
+    assert any("run cancelled" in line for line in lines), worker_lines[-8:]
     assert not any("did not stop in time" in line for line in lines)
     assert client.get(f"{path}/ensemble.json").status_code == 404
 
