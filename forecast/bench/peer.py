@@ -176,6 +176,7 @@ tilt = "from-currents"
 
 [numerics]
 dt_dynamics = {DT:g}
+dt_max_factor = 1
 
 [output]
 interval_hours = 1
