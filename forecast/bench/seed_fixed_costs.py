@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 
 from . import benchmark
+from .seed_step import warm_seed_model
 
-SCENE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "scene.toml"
 WARM_UP_STEPS = 30
 OUTPUT_RECORDS = 97          # hourly records of the 96 h seed case
 
@@ -119,17 +119,7 @@ def _writers_and_products(scene, inputs, model, work: Path, dt: float) -> dict:
 
 @benchmark("seed-forecast-side")
 def seed_forecast_side_benchmark(quick: bool) -> dict:
-    from forecast.pipeline import ingest, seed
-    from forecast.scene import load_scene
-    from forecast.simulation import build_model
-
-    scene = load_scene(SCENE)
-    inputs = ingest(scene)
-    state, _ = seed(scene, inputs)
-    model = build_model(scene, inputs, state)
-    dt = float(scene.numerics.dt_dynamics)
-    for i in range(WARM_UP_STEPS):
-        model.step(i, dt)
+    scene, inputs, state, model, dt = warm_seed_model(WARM_UP_STEPS)
     load_before = os.getloadavg()[0]
     parts = _per_step_parts(model, dt, 100 if quick else 400)
     with tempfile.TemporaryDirectory(prefix="icedrift-bench-") as tmp:

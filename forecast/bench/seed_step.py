@@ -23,6 +23,23 @@ SCENE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "sce
 WARM_UP_STEPS = 20
 
 
+def warm_seed_model(warm_up_steps: int = WARM_UP_STEPS):
+    """(scene, inputs, state, model, dt) of the seed case, stepped ``warm_up_steps`` fixed
+    dynamics steps (kernels loaded, caches and workspaces at their run sizes)."""
+    from forecast.pipeline import ingest, seed
+    from forecast.scene import load_scene
+    from forecast.simulation import build_model
+
+    scene = load_scene(SCENE)
+    inputs = ingest(scene)
+    state, _ = seed(scene, inputs)
+    model = build_model(scene, inputs, state)
+    dt = float(scene.numerics.dt_dynamics)
+    for i in range(warm_up_steps):
+        model.step(i, dt)
+    return scene, inputs, state, model, dt
+
+
 def _per_call_us(fn, calls: int = 2000) -> float:
     fn()
     start = time.process_time()
@@ -56,18 +73,9 @@ def _forcing_parts(model, iteration: int, dt: float) -> dict:
 def seed_step_benchmark(quick: bool) -> dict:
     import numba
 
-    from forecast.pipeline import ingest, seed
-    from forecast.scene import load_scene
-    from forecast.simulation import build_model
     from solver.small_sets import PARALLEL, SERIAL
 
-    scene = load_scene(SCENE)
-    inputs = ingest(scene)
-    state, _ = seed(scene, inputs)
-    model = build_model(scene, inputs, state)
-    dt = float(scene.numerics.dt_dynamics)
-    for i in range(WARM_UP_STEPS):
-        model.step(i, dt)
+    _, _, state, model, dt = warm_seed_model()
     steps = 120 if quick else 720
     load_before = os.getloadavg()[0]
     wall, cpu = time.perf_counter(), time.process_time()
