@@ -204,13 +204,9 @@ def ensemble_reproducibility(quick: bool) -> dict:
 def _http_scene(seed: int, sets: dict) -> dict:
     """The seed sample's scene as JSON with its files under ``liaodong_1999/`` and a
     3-member ``ensemble`` table."""
-    import tomllib
+    from .service_server import sample_scene_json
 
-    body = tomllib.loads(SAMPLE.read_text())
-    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
-    body["ice"]["file"] = f"liaodong_1999/{body['ice']['file']}"
-    for key, value in body["forcing"].items():
-        body["forcing"][key] = f"liaodong_1999/{value}"
+    body = sample_scene_json()
     for dotted, value in sets.items():
         section, _, key = dotted.rpartition(".")
         (body[section] if section else body)[key] = value

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import httpx
 
+SEED_SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999"
+
 
 def free_port() -> int:
     with socket.socket() as sock:
@@ -85,3 +87,17 @@ def wait_for(client: httpx.Client, path: str, done, timeout_s: float, interval_s
             raise AssertionError(f"{path} ended {body['status']} without the awaited state; last answer {body}")
         time.sleep(interval_s)
     raise AssertionError(f"{path} not done after {timeout_s} s; last answer {body}")
+
+
+def sample_scene_json(folder: str = "liaodong_1999") -> dict:
+    """The seed sample's scene as the JSON body of ``POST /v1/forecasts``: the TOML start
+    time as an RFC 3339 string and its ice and forcing files under ``folder`` of the
+    service's data directory (where the caller copies samples/liaodong_1999)."""
+    import tomllib
+
+    body = tomllib.loads((SEED_SAMPLE / "scene.toml").read_text())
+    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
+    body["ice"]["file"] = f"{folder}/{body['ice']['file']}"
+    for key, value in body["forcing"].items():
+        body["forcing"][key] = f"{folder}/{value}"
+    return body

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import shutil
 import time
-import tomllib
 from pathlib import Path
 
 import httpx
@@ -13,7 +12,7 @@ import pytest
 import xarray as xr
 
 from forecast.bench.service_inputs import scene, write_inputs
-from forecast.bench.service_server import Server, wait_for
+from forecast.bench.service_server import Server, sample_scene_json, wait_for
 
 TOKEN = "test-token-7f3a9c"
 SCHEDULE = "every-minute"
@@ -24,12 +23,8 @@ SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999"
 
 def seed_scene(folder: str, duration_hours: float = 2.0) -> dict:
     """The seed sample's scene as JSON, its files in ``folder`` under the data directory."""
-    body = tomllib.loads((SAMPLE / "scene.toml").read_text())
-    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
+    body = sample_scene_json(folder)
     body["duration_hours"] = duration_hours
-    body["ice"]["file"] = f"{folder}/{body['ice']['file']}"
-    for key, value in body["forcing"].items():
-        body["forcing"][key] = f"{folder}/{value}"
     return body
 
 

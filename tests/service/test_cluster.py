@@ -13,14 +13,13 @@ from __future__ import annotations
 import re
 import shutil
 import time
-import tomllib
 from pathlib import Path
 
 import httpx
 import psutil
 import pytest
 
-from forecast.bench.service_server import Server, wait_for
+from forecast.bench.service_server import Server, sample_scene_json, wait_for
 from service import jobs
 from service.db import init_db, make_engine
 
@@ -31,14 +30,10 @@ WAITING_S = 180.0   # cluster start-up and members on two busy cores
 def seed_scene(duration_hours: float = 1.0, **ensemble) -> dict:
     """The seed sample's scene as JSON (files under ``liaodong_1999/``), free drift, with
     an ``ensemble`` table when members are given."""
-    body = tomllib.loads((SAMPLE / "scene.toml").read_text())
-    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
+    body = sample_scene_json()
     body["duration_hours"] = duration_hours
     body["physics"]["rheology"] = "free-drift"
     body["output"]["interval_hours"] = 0.5
-    body["ice"]["file"] = f"liaodong_1999/{body['ice']['file']}"
-    for key, value in body["forcing"].items():
-        body["forcing"][key] = f"liaodong_1999/{value}"
     if ensemble:
         body["ensemble"] = ensemble
     return body

@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import shutil
 import time
-import tomllib
 from pathlib import Path
 
 import httpx
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from forecast.bench.service_server import Server, wait_for
+from forecast.bench.service_server import Server, sample_scene_json, wait_for
 
 SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999"
 PRODUCTS = ("ensemble_fields.nc", "ensemble_report.json", "ensemble.json")
@@ -27,14 +26,10 @@ PRODUCTS = ("ensemble_fields.nc", "ensemble_report.json", "ensemble.json")
 def ensemble_scene(members: int = 3, seed: int = 7, duration_hours: float = 1.0, **ensemble) -> dict:
     """The seed sample's scene as JSON (its files under ``liaodong_1999/`` in the data
     directory), shortened to free drift, with an ``ensemble`` table."""
-    body = tomllib.loads((SAMPLE / "scene.toml").read_text())
-    body["start"] = body["start"].isoformat().replace("+00:00", "Z")
+    body = sample_scene_json()
     body["duration_hours"] = duration_hours
     body["physics"]["rheology"] = "free-drift"
     body["output"]["interval_hours"] = 0.5
-    body["ice"]["file"] = f"liaodong_1999/{body['ice']['file']}"
-    for key, value in body["forcing"].items():
-        body["forcing"][key] = f"liaodong_1999/{value}"
     body["ensemble"] = {"members": members, "seed": seed, **ensemble}
     return body
 
