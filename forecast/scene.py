@@ -127,8 +127,9 @@ class Numerics(_Section):
     mevp_tolerance: float = Field(
         1e-6, gt=0.0, le=1.0,
         description="mEVP tolerance on the rms velocity increment between pseudo-iterations, m/s, for the increment "
-                    "rule; the error rule's bound is 50 x this unless mevp_error_tolerance is set, and the per-particle "
-                    "active set leaves out particles stress moves by at most this (1e-6: on the seed case's 96 h "
+                    "rule; the error rule's bound is 50 x this unless mevp_error_tolerance is set, and the "
+                    "per-particle active set leaves out particles stress moves by at most this (1e-6: on the seed "
+                    "case's 96 h "
                     "Pareto front; 1e-5 leaves the 5% band at 96 h, docs/bench/pareto.md).")
     mevp_max_iterations: int = Field(500, ge=1, le=100000, description="mEVP pseudo-iteration cap per step.")
     mevp_stopping: Literal["increment", "error"] = Field(
@@ -165,7 +166,7 @@ class Numerics(_Section):
         description="Adaptive dynamics step: steps of k x dt_dynamics with k <= this (and k dt_dynamics <= 3600 s), "
                     "chosen from the CFL number, the forcing's rate of change, the ice's deformation rate and mEVP "
                     "convergence, never across an output or thermodynamic time (forecast/timestep.py; 10: the seed "
-                    "case 4.7% from its reference at 22% less CPU, docs/bench/adaptive-steps.md); 1: fixed "
+                    "case 4.7% from its reference at 31% less simulation CPU, docs/bench/adaptive-steps.md); 1: fixed "
                     "dt_dynamics.")
     dt_cfl: float = Field(
         0.25, gt=0.0, le=0.5,
