@@ -35,7 +35,7 @@ from .neighbours import spatial_order
 from .params import IceParams
 from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, cache_matches, derived_fields,
                          first_bad_alive, forcing_terms, gather_alive, gather_finite, load_velocity_stress,
-                         scatter_smoothing_length, scatter_step, search_cell_length)
+                         rebuild_small, scatter_smoothing_length, scatter_step, search_cell_length)
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -44,6 +44,8 @@ SMOOTHING_PASSES = 2    # fixed-point passes of the smoothing length at a skin-l
 FINITE_FIELDS = ("x", "y", "lat", "u", "v", "mass", "floe_thickness", "smoothing_length",
                  "reference_smoothing_length")
 POSITIVE_FIELDS = ("mass", "floe_thickness", "reference_smoothing_length")
+# the raster arguments of ``small_sets.rebuild_small`` where there is no coast (unread)
+_NO_RASTER = (0.0, 0.0, 1.0, 1.0, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
 # dynamics forcing arrays gathered at the alive particles, checked finite, every step
 FORCING_FIELDS = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water")
 
@@ -285,6 +287,9 @@ class DynamicsModel:
             return reused
         self._steps_since_refresh = 0
         p = self.params
+        fused = self._rebuild_small(state)
+        if fused is not None:
+            return fused
         idx = np.flatnonzero(state.alive)
         if idx.size:
             # cells of the search's small-l grid (solver.neighbours.build_neighbours): a few
@@ -362,6 +367,53 @@ class DynamicsModel:
         self._cache = {"index": idx, "x": x.copy(), "y": y.copy(), "mass": mass.copy(),
                        "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
                        "l_lists": sl.copy(), "l_min": l_min}
+        return work
+
+    def _rebuild_small(self, state: ParticleState) -> Workspace | None:
+        """The workspace rebuild in one compiled call (``small_sets.rebuild_small``) for a
+        small set (serial kernels) without walls or Verlet skin and with float64 state
+        arrays; the same result to the bit as the general path below it. None where it
+        does not apply."""
+        n_alive = state.n_alive
+        if (n_alive == 0 or n_alive >= self.parallel_threshold or self.neighbour_skin > 0
+                or self.boundaries.walls is not None or state.alive.dtype != np.bool_):
+            return None
+        fields = (state.x, state.y, state.smoothing_length, state.mass, state.floe_thickness, state.mass_density,
+                  state.mean_thickness, state.concentration)
+        if not all(a.dtype == np.float64 and a.ndim == 1 for a in fields):
+            return None
+        coast = self.boundaries.coast
+        if coast is not None and coast.any_land:
+            raster = coast.raster_args()
+        else:
+            raster = _NO_RASTER
+        p = self.params
+        (idx, parent, reflection, x_all, y_all, l_all, m_all, offsets, neighbours, density_all, floe,
+         mean_thickness, concentration, dw_x, dw_y, mdw_x, mdw_y, corr, l_min) = rebuild_small(
+            state.alive, *fields, float(self.support), self.kind, p.ice_density, raster is not _NO_RASTER,
+            *raster, self.needs_stress, self.gradient_correction)
+        n = idx.size
+        # numpy's exp, as in the general path (numba's is not numpy's to the bit)
+        strength = p.ice_strength * mean_thickness * np.exp(
+            -p.strength_concentration_exponent * (1.0 - concentration))
+        n_all = x_all.shape[0]
+        zeros = np.zeros(n)
+        work = Workspace(
+            n_real=n, x=x_all, y=y_all, u=np.zeros(n_all), v=np.zeros(n_all),
+            u_old=zeros.copy(), v_old=zeros.copy(), mass=m_all, mass_density=density_all,
+            smoothing_length=l_all, floe_thickness=floe, concentration=concentration, strength=strength,
+            s11=np.zeros(n_all), s22=np.zeros(n_all), s12=np.zeros(n_all),
+            offsets=offsets, neighbours=neighbours, dw_x=dw_x, dw_y=dw_y, mdw_x=mdw_x, mdw_y=mdw_y, correction=corr,
+            corrected=self.gradient_correction, bx=zeros.copy(), by=zeros.copy(),
+            u_water=zeros.copy(), v_water=zeros.copy(), coriolis=zeros.copy(),
+            ghost_parent=parent, ghost_reflection=reflection,
+            water_coefficient=p.water_density * p.water_drag / p.ice_density,
+            cos_turn=self._cos_turn, sin_turn=self._sin_turn)
+        x = x_all[:n].copy()
+        y = y_all[:n].copy()
+        self._cache = {"index": idx, "x": x, "y": y, "mass": m_all[:n].copy(),
+                       "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
+                       "l_lists": l_all[:n].copy(), "l_min": float(l_min)}
         return work
 
     def refresh_derived(self, state: ParticleState) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from . import neighbours as _neighbours
+from .boundaries import coast_ghosts as _coast_ghosts
 from .momentum import explicit_acceleration, explicit_acceleration_serial
 from .serial import serial_twin
 from .sph import (PAIR_SUM_FASTMATH, gradient_correction, mass_density_summation, mass_weighted_gradients,
@@ -315,3 +316,73 @@ def derived_fields(index, density, parent, ice_density, floe_thickness, state_de
     for g in range(parent.shape[0]):
         density_all[n + g] = density[parent[g]]
     return floe, mean_thickness, concentration, density_all
+
+
+_density_serial = SERIAL.mass_density_summation
+_gradients_serial = SERIAL.pair_kernel_gradients
+_correction_serial = SERIAL.gradient_correction
+_weighted_serial = SERIAL.mass_weighted_gradients
+
+
+@njit(cache=True)
+def rebuild_small(alive, x, y, smoothing_length, mass, floe_thickness, state_density, state_mean_thickness,
+                  state_concentration, support, kind, ice_density, has_coast, x0, y0, dx, dy, signed, grad_x,
+                  grad_y, needs_stress, corrected):
+    """The workspace rebuild of ``DynamicsModel._prepare`` for a small set (serial kernels,
+    no walls, no Verlet skin; coast ghosts when ``has_coast``) in one compiled call: the
+    alive particles in cell order, their coast ghosts, neighbour lists, summation density,
+    derived fields written to the state (``derived_fields``) and, when ``needs_stress``, the
+    kernel gradients, the gradient correction (identity rows when not ``corrected``) and
+    the mass-weighted gradients. The same kernels, called in the same order with the same
+    arguments as the Python sequence it replaces, so the result is the same to the bit
+    (tests/solver/test_fused_rebuild.py). Returns (index, parent, reflection, x_all,
+    y_all, l_all, m_all, offsets, neighbours, density_all, floe, mean_thickness,
+    concentration, dw_x, dw_y, mdw_x, mdw_y, correction, l_min)."""
+    index = np.flatnonzero(alive)
+    n = index.shape[0]
+    if n:
+        sl_alive = np.empty(n)
+        xa = np.empty(n)
+        ya = np.empty(n)
+        for p in range(n):
+            k = index[p]
+            sl_alive[p] = smoothing_length[k]
+            xa[p] = x[k]
+            ya[p] = y[k]
+        lcell = search_cell_length(sl_alive)
+        order = _neighbours.cell_sort(xa, ya, support * lcell)[0]
+        index = index[order]
+    gx, gy, sl, gm = gather_alive(index, x, y, smoothing_length, mass)
+    if has_coast:
+        parent, ghost_x, ghost_y, reflection = _coast_ghosts(gx, gy, support * sl, x0, y0, dx, dy, signed,
+                                                             grad_x, grad_y)
+    else:
+        parent = np.zeros(0, np.int64)
+        ghost_x = np.zeros(0)
+        ghost_y = np.zeros(0)
+        reflection = np.zeros((0, 3))
+    x_all, y_all, l_all, m_all, search = append_ghosts(gx, gy, sl, gm, parent, ghost_x, ghost_y, 1.0)
+    offsets, neighbours = build_neighbours_serial(x_all, y_all, search, n, kind)
+    density = _density_serial(x_all, y_all, m_all, l_all, n, offsets, neighbours, kind)
+    l_min = sl.min() if n else 0.0
+    floe, mean_thickness, concentration, density_all = derived_fields(
+        index, density, parent, ice_density, floe_thickness, state_density, state_mean_thickness,
+        state_concentration)
+    if needs_stress and n:
+        dw_x, dw_y = _gradients_serial(x_all, y_all, l_all, n, offsets, neighbours, kind)
+        if corrected:
+            correction = _correction_serial(x_all, y_all, m_all, density_all, n, offsets, neighbours, dw_x, dw_y)
+        else:
+            correction = np.zeros((n, 4))
+            for p in range(n):
+                correction[p, 0] = 1.0
+                correction[p, 3] = 1.0
+        mdw_x, mdw_y = _weighted_serial(m_all, n, offsets, neighbours, dw_x, dw_y)
+    else:
+        dw_x = np.zeros(0)
+        dw_y = np.zeros(0)
+        mdw_x = np.zeros(0)
+        mdw_y = np.zeros(0)
+        correction = np.zeros((n, 4))
+    return (index, parent, reflection, x_all, y_all, l_all, m_all, offsets, neighbours, density_all, floe,
+            mean_thickness, concentration, dw_x, dw_y, mdw_x, mdw_y, correction, l_min)

@@ -1,0 +1,101 @@
+"""The fused small-set workspace rebuild (``small_sets.rebuild_small``) gives the workspace,
+the cache and the state of the general ``DynamicsModel._prepare`` path to the bit, and a
+run on it steps to the bit of a run on the general path."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+from solver.boundaries_raster import LandRaster
+from solver.model import DynamicsModel
+from solver.params import IceParams
+from solver.rheology import make_rheology
+
+
+def _coast():
+    nx, ny, cell = 60, 40, 500.0
+    xc = (np.arange(nx) + 0.5) * cell
+    yc = (np.arange(ny) + 0.5) * cell
+    gx, gy = np.meshgrid(xc, yc)
+    signed = np.minimum(gx - 4_000.0, gy - 3_000.0)      # a cornered coast west and south of the patch
+    return LandRaster(0.0, 0.0, cell, cell, (signed < 0).astype(np.uint8), np.abs(signed))
+
+
+def _model(rheology, coast, corrected, fused=True):
+    model = DynamicsModel(IceParams(), make_rheology(rheology), gradient_correction=corrected,
+                          land=_coast() if coast else None)
+    if not fused:
+        model._rebuild_small = lambda state: None       # the general path only
+    return model
+
+
+def _state():
+    state = lattice_state(7, 7, 2000.0, 0.4, concentration=0.9, x0=5000.0, y0=4000.0)
+    rng = np.random.default_rng(3)
+    state.x += rng.uniform(-300.0, 300.0, state.n)    # an irregular patch: unequal densities
+    state.y += rng.uniform(-300.0, 300.0, state.n)
+    state.alive[5] = False                             # a retired particle is left out
+    return state
+
+
+def _same(a, b, where):
+    if isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b, equal_nan=True), where
+    else:
+        assert a == b, where
+
+
+def _assert_same_workspace(fused, general):
+    for field in dataclasses.fields(fused._cache["work"]):
+        _same(getattr(fused._cache["work"], field.name), getattr(general._cache["work"], field.name), field.name)
+    assert fused._cache.keys() == general._cache.keys()
+    for key in fused._cache:
+        if key != "work":
+            _same(fused._cache[key], general._cache[key], key)
+
+
+@pytest.mark.parametrize("rheology,coast,corrected", [("viscous-plastic", True, True),
+                                                     ("viscous-plastic", True, False),
+                                                     ("viscous-plastic", False, True),
+                                                     ("free-drift", True, False)])
+def test_fused_rebuild_is_the_general_path_to_the_bit(rheology, coast, corrected):
+    fused, general = _model(rheology, coast, corrected), _model(rheology, coast, corrected, fused=False)
+    states = [_state(), _state()]
+    calls = []
+    original = fused._rebuild_small
+    fused._rebuild_small = lambda state: calls.append(1) or original(state)
+    for model, state in zip((fused, general), states):
+        model.initialise(state)
+        model._cache = None
+        model._prepare(state)
+    assert calls, "the fused rebuild did not run"
+    if coast:
+        assert fused._cache["work"].ghost_parent.size > 0           # the coast's ghosts take part
+    _assert_same_workspace(fused, general)
+    for name in ("mass_density", "mean_thickness", "concentration", "floe_thickness", "smoothing_length",
+                 "reference_mass_density"):
+        _same(getattr(states[0], name), getattr(states[1], name), name)
+    # and a run on the fused path steps to the bit of one on the general path
+    rng = np.random.default_rng(11)
+    u_air, v_air = rng.normal(-6.0, 2.0, states[0].n), rng.normal(-4.0, 2.0, states[0].n)
+    for _ in range(8):
+        diags = [model.step(state, uniform_forcing(state.n, u_air=u_air, v_air=v_air), 600.0)
+                 for model, state in zip((fused, general), states)]
+        assert diags[0].iterations == diags[1].iterations
+    for name, array in states[0].arrays().items():
+        _same(array, getattr(states[1], name), name)
+    _assert_same_workspace(fused, general)
+
+
+def test_fused_rebuild_is_not_used_where_it_does_not_apply():
+    """Walls, large sets (the parallel kernels) and the free-drift Verlet skin keep the
+    general path."""
+    state = _state()
+    walls = DynamicsModel(IceParams(), make_rheology("viscous-plastic"), walls=(0.0, 0.0, 3e4, 3e4))
+    large = DynamicsModel(IceParams(), make_rheology("viscous-plastic"), parallel_threshold=10)
+    skin = DynamicsModel(IceParams(), make_rheology("free-drift"))
+    assert skin.neighbour_skin > 0
+    for model in (walls, large, skin):
+        assert model._rebuild_small(state) is None
+    assert _model("viscous-plastic", True, True)._rebuild_small(state) is not None
