@@ -24,7 +24,7 @@ import math
 import numba
 import numpy as np
 
-from .boundaries import Boundaries
+from .boundaries import PUSH_PASSES, Boundaries
 from .boundaries_raster import LandRaster
 from .diagnostics import StepDiagnostics, fill_totals
 from .errors import StateError, UnstableError
@@ -33,7 +33,8 @@ from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
 from .neighbours import spatial_order
 from .params import IceParams
-from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, cache_matches, derived_fields,
+from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, begin_substep_small,
+                         cache_matches, derived_fields, finish_substep_small,
                          first_bad_alive, forcing_terms, gather_alive, gather_finite, load_velocity_stress,
                          rebuild_small, scatter_smoothing_length, scatter_step, search_cell_length)
 from .state import ParticleState
@@ -46,6 +47,9 @@ FINITE_FIELDS = ("x", "y", "lat", "u", "v", "mass", "floe_thickness", "smoothing
 POSITIVE_FIELDS = ("mass", "floe_thickness", "reference_smoothing_length")
 # the raster arguments of ``small_sets.rebuild_small`` where there is no coast (unread)
 _NO_RASTER = (0.0, 0.0, 1.0, 1.0, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
+# the state arrays the fused small-set passes read or write (float64 (n,) for them to apply)
+_SMALL_FIELDS = ("x", "y", "u", "v", "s11", "s22", "s12", "smoothing_length", "mass", "floe_thickness",
+                 "mass_density", "mean_thickness", "concentration")
 # dynamics forcing arrays gathered at the alive particles, checked finite, every step
 FORCING_FIELDS = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water")
 
@@ -369,24 +373,34 @@ class DynamicsModel:
                        "l_lists": sl.copy(), "l_min": l_min}
         return work
 
+    def _small_raster(self, state: ParticleState):
+        """The coast raster arguments (``_NO_RASTER`` without coast) where the fused
+        small-set passes of ``solver.small_sets`` apply: some alive particles, fewer than
+        ``parallel_threshold`` (serial kernels), no walls, no Verlet skin, a boolean alive
+        mask and float64 (n,) state arrays. None elsewhere (the general path)."""
+        n_alive = state.n_alive
+        if (n_alive == 0 or n_alive >= self.parallel_threshold or self.neighbour_skin > 0
+                or self.boundaries.walls is not None or state.alive.dtype != np.bool_):
+            return None
+        for name in _SMALL_FIELDS:
+            a = getattr(state, name)
+            if a.dtype != np.float64 or a.ndim != 1:
+                return None
+        coast = self.boundaries.coast
+        if coast is not None and coast.any_land:
+            return coast.raster_args()
+        return _NO_RASTER
+
     def _rebuild_small(self, state: ParticleState) -> Workspace | None:
         """The workspace rebuild in one compiled call (``small_sets.rebuild_small``) for a
         small set (serial kernels) without walls or Verlet skin and with float64 state
         arrays; the same result to the bit as the general path below it. None where it
         does not apply."""
-        n_alive = state.n_alive
-        if (n_alive == 0 or n_alive >= self.parallel_threshold or self.neighbour_skin > 0
-                or self.boundaries.walls is not None or state.alive.dtype != np.bool_):
+        raster = self._small_raster(state)
+        if raster is None:
             return None
         fields = (state.x, state.y, state.smoothing_length, state.mass, state.floe_thickness, state.mass_density,
                   state.mean_thickness, state.concentration)
-        if not all(a.dtype == np.float64 and a.ndim == 1 for a in fields):
-            return None
-        coast = self.boundaries.coast
-        if coast is not None and coast.any_land:
-            raster = coast.raster_args()
-        else:
-            raster = _NO_RASTER
         p = self.params
         (idx, parent, reflection, x_all, y_all, l_all, m_all, offsets, neighbours, density_all, floe,
          mean_thickness, concentration, dw_x, dw_y, mdw_x, mdw_y, corr, l_min) = rebuild_small(
@@ -611,11 +625,78 @@ class DynamicsModel:
         fill_totals(diag, state, sub_dt)
         return diag
 
+    def _forcing_arrays(self, state, forcing: DynamicsForcing) -> tuple:
+        n = state.n
+        arrays = []
+        for name in FORCING_FIELDS:
+            arr = getattr(forcing, name)
+            if arr is None or np.shape(arr) != (n,):
+                raise StateError(f"DynamicsForcing.{name} must have shape ({n},), got "
+                                 f"{None if arr is None else np.shape(arr)}")
+            arrays.append(np.ascontiguousarray(arr, np.float64))
+        return tuple(arrays)
+
+    def _solve(self, work, dt, diag: StepDiagnostics):
+        history = np.zeros(max(int(getattr(self.rheology, "max_iterations", 1)),
+                               int(getattr(self.rheology, "evp_subcycles", 1)), 1))
+        if self.needs_stress:
+            stats: dict = {}
+            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history, stats)
+            diag.mevp_active += int(stats.get("active", 0))
+            diag.mevp_inactive += int(stats.get("inactive", 0))
+        else:
+            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
+        self.last_residual_history = history[:iterations].copy()
+        diag.iterations += iterations
+        diag.residual = residual
+        diag.warnings.extend(warnings)
+
+    def _substep_small(self, state, forcing, dt, diag: StepDiagnostics, work, idx, raster):
+        """``_substep`` for small sets without walls (``_small_raster``): the forcing and the
+        start of the substep, and its end after the rheology, each in one compiled call
+        (``small_sets.begin_substep_small``, ``finish_substep_small``); the same kernels in
+        the same order as the general path, so the same result to the bit
+        (tests/solver/test_fused_rebuild.py)."""
+        p = self.params
+        n = work.n_real
+        arrays = self._forcing_arrays(state, forcing)
+        coriolis = 2.0 * p.earth_rotation * np.sin(np.radians(state.lat[idx]))   # numpy's sin, as elsewhere
+        bad = begin_substep_small(
+            idx, arrays, coriolis, p.tilt == "from-currents", float(dt), p.air_density * p.air_drag / p.ice_density,
+            state.u, state.v, state.s11, state.s22, state.s12, work.ghost_parent, work.ghost_reflection,
+            work.floe_thickness, work.u, work.v, work.u_old, work.v_old, work.s11, work.s22, work.s12,
+            work.u_water, work.v_water, work.bx, work.by, work.coriolis)
+        if bad >= 0:
+            raise StateError(f"DynamicsForcing.{FORCING_FIELDS[bad]} has non-finite values at alive particles")
+        self._solve(work, dt, diag)
+        open_box = self.boundaries.open_boundary
+        finite, limited, leaving = finish_substep_small(
+            n, work.x, work.y, work.u, work.v, work.smoothing_length, work.s11, work.s22, work.s12, float(dt),
+            self.boundaries.margin_fraction, raster is not _NO_RASTER, *raster, PUSH_PASSES, open_box is not None,
+            *(open_box or (0.0, 0.0, 0.0, 0.0)), idx, state.x, state.y, state.u, state.v, state.s11, state.s22,
+            state.s12)
+        diag.limited_count += int(limited)
+        if not finite:
+            raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
+                                f"{self.rheology.name!r}; reduce dt or use method 'mevp'")
+        diag.neighbour_count = float(work.neighbours.shape[0] / n)
+        if leaving.any():
+            gone = idx[leaving]
+            state.alive[gone] = False
+            diag.retired_count += int(gone.size)
+            diag.retired_mass += float(state.mass[gone].sum())
+        new_work = self._prepare(state)
+        self._update_smoothing_length(state, self._cache["index"], new_work.mass_density[:new_work.n_real])
+
     def _substep(self, state, forcing, dt, diag: StepDiagnostics):
         work = self._prepare(state)
         idx = self._cache["index"]
         n = work.n_real
         if n == 0:
+            return
+        raster = self._small_raster(state)
+        if raster is not None and self.params.tilt != "ssh":
+            self._substep_small(state, forcing, dt, diag, work, idx, raster)
             return
         self._load_forcing(work, state, forcing, idx, dt)
         moving = (state.x, state.y, state.u, state.v, state.s11, state.s22, state.s12)
@@ -638,19 +719,7 @@ class DynamicsModel:
             work.s11[:n] = state.s11[idx]
             work.s22[:n] = state.s22[idx]
             work.s12[:n] = state.s12[idx]
-        history = np.zeros(max(int(getattr(self.rheology, "max_iterations", 1)),
-                               int(getattr(self.rheology, "evp_subcycles", 1)), 1))
-        if self.needs_stress:
-            stats: dict = {}
-            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history, stats)
-            diag.mevp_active += int(stats.get("active", 0))
-            diag.mevp_inactive += int(stats.get("inactive", 0))
-        else:
-            iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
-        self.last_residual_history = history[:iterations].copy()
-        diag.iterations += iterations
-        diag.residual = residual
-        diag.warnings.extend(warnings)
+        self._solve(work, dt, diag)
         u = work.u[:n].copy()
         v = work.v[:n].copy()
         x = work.x[:n].copy()

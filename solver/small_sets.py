@@ -26,7 +26,10 @@ import numpy as np
 from numba import njit
 
 from . import neighbours as _neighbours
+from .boundaries import coast_enforce_positions as _coast_enforce_positions
 from .boundaries import coast_ghosts as _coast_ghosts
+from .boundaries import coast_limit_velocity as _coast_limit_velocity
+from .boundaries import outside_box as _outside_box
 from .momentum import explicit_acceleration, explicit_acceleration_serial
 from .serial import serial_twin
 from .sph import (PAIR_SUM_FASTMATH, gradient_correction, mass_density_summation, mass_weighted_gradients,
@@ -386,3 +389,74 @@ def rebuild_small(alive, x, y, smoothing_length, mass, floe_thickness, state_den
         correction = np.zeros((n, 4))
     return (index, parent, reflection, x_all, y_all, l_all, m_all, offsets, neighbours, density_all, floe,
             mean_thickness, concentration, dw_x, dw_y, mdw_x, mdw_y, correction, l_min)
+
+
+@njit(cache=True)
+def begin_substep_small(index, arrays, coriolis, from_currents, dt, air_coefficient, u, v, s11, s22, s12,
+                        ghost_parent, ghost_reflection, floe_thickness, work_u, work_v, work_u_old, work_v_old,
+                        work_s11, work_s22, work_s12, work_u_water, work_v_water, work_bx, work_by, work_coriolis):
+    """The start of a small-set substep in one compiled call: the six forcing arrays
+    (u_air, v_air, u_water, v_water, dudt_water, dvdt_water) gathered at ``index`` and
+    checked finite (``gather_finite``), the tilt from the currents (zero when not
+    ``from_currents``) and the end-of-step current (``forcing_terms``), the explicit
+    acceleration b = tilt + tau_a / M (``explicit_acceleration_serial``, air_coefficient
+    = rho_a C_a / rho_i) and f (``coriolis``, gathered) into the workspace, then V^n and
+    sigma^n (``load_velocity_stress``). The same kernels in the same order as the calls
+    of ``DynamicsModel._load_forcing`` and ``_substep`` it replaces. Returns -1, or the
+    position of the first forcing array with a non-finite value (nothing written then
+    but the gather)."""
+    n = index.shape[0]
+    gathered = np.empty((len(arrays), n))
+    bad = gather_finite(index, arrays, gathered)
+    if bad >= 0:
+        return bad
+    tilt_x = np.zeros(n)
+    tilt_y = np.zeros(n)
+    forcing_terms(gathered[2], gathered[3], gathered[4], gathered[5], coriolis, from_currents, dt, tilt_x, tilt_y,
+                  work_u_water, work_v_water)
+    bx, by = explicit_acceleration_serial(gathered[0], gathered[1], tilt_x, tilt_y, floe_thickness, air_coefficient,
+                                          n)
+    for p in range(n):
+        work_bx[p] = bx[p]
+        work_by[p] = by[p]
+        work_coriolis[p] = coriolis[p]
+    load_velocity_stress(index, u, v, s11, s22, s12, ghost_parent, ghost_reflection, work_u, work_v, work_u_old,
+                         work_v_old, work_s11, work_s22, work_s12)
+    return -1
+
+
+@njit(cache=True)
+def finish_substep_small(n, work_x, work_y, work_u, work_v, work_smoothing_length, work_s11, work_s22, work_s12,
+                         dt, margin_fraction, has_coast, x0, y0, dx, dy, signed, grad_x, grad_y, passes, has_open,
+                         ox0, oy0, ox1, oy1, index, state_x, state_y, state_u, state_v, state_s11, state_s22,
+                         state_s12):
+    """The end of a small-set substep (no walls) in one compiled call, the calls of
+    ``DynamicsModel._substep`` after the rheology in the same order: the velocity into
+    the coast limited (``coast_limit_velocity``, margin = margin_fraction l), x += dt V
+    (``advance_positions``), particles pushed off land (``coast_enforce_positions``), the
+    substep scattered to the state (``scatter_step``) and the particles outside the open
+    boundary marked (``outside_box``). Returns (finite, limited count, leaving mask);
+    where a velocity is not finite nothing is moved or scattered."""
+    x = work_x[:n].copy()
+    y = work_y[:n].copy()
+    u = work_u[:n].copy()
+    v = work_v[:n].copy()
+    sl = work_smoothing_length[:n]
+    leaving = np.zeros(n, np.bool_)
+    margin = margin_fraction * sl
+    limited = np.zeros(n, np.bool_)
+    if has_coast:
+        _coast_limit_velocity(x, y, u, v, margin, dt, x0, y0, dx, dy, signed, grad_x, grad_y, limited)
+    count = 0
+    for p in range(n):
+        if limited[p]:
+            count += 1
+    if not advance_positions(x, y, u, v, dt):
+        return False, count, leaving
+    if has_coast:
+        _coast_enforce_positions(x, y, margin_fraction * sl, passes, x0, y0, dx, dy, signed, grad_x, grad_y)
+    scatter_step(index, x, y, u, v, work_s11, work_s22, work_s12, state_x, state_y, state_u, state_v, state_s11,
+                 state_s22, state_s12)
+    if has_open:
+        _outside_box(x, y, ox0, oy0, ox1, oy1, leaving)
+    return True, count, leaving

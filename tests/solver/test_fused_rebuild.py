@@ -99,3 +99,40 @@ def test_fused_rebuild_is_not_used_where_it_does_not_apply():
     for model in (walls, large, skin):
         assert model._rebuild_small(state) is None
     assert _model("viscous-plastic", True, True)._rebuild_small(state) is not None
+
+
+@pytest.mark.parametrize("rheology", ["viscous-plastic", "free-drift"])
+def test_fused_substep_is_the_general_path_to_the_bit(rheology):
+    """A run on the fused small-set substep (``_substep_small``) against one on the general
+    path (every fused pass off), with the coast limiting velocities, pushing particles off
+    land and an open boundary retiring particles: the same state to the bit."""
+    runs = []
+    for fused in (True, False):
+        model = DynamicsModel(IceParams(), make_rheology(rheology), gradient_correction=True, land=_coast(),
+                              open_boundary=(0.0, 0.0, 30_000.0, 17_000.0))
+        calls = []
+        if fused:
+            original = model._substep_small
+            model._substep_small = lambda *a: calls.append(1) or original(*a)
+        else:
+            model._small_raster = lambda state: None
+        state = _state()
+        model.initialise(state)
+        rng = np.random.default_rng(5)
+        # onshore (south-west) wind: particles reach the coast; a drift north-east leaves
+        # through the open boundary's north edge
+        limited = retired = 0
+        for step in range(30):
+            sign = -1.0 if step < 15 else 1.0
+            forcing = uniform_forcing(state.n, u_air=sign * rng.normal(25.0, 2.0, state.n),
+                                      v_air=sign * rng.normal(25.0, 2.0, state.n))
+            diag = model.step(state, forcing, 900.0)
+            limited += diag.limited_count
+            retired += diag.retired_count
+        runs.append((state, limited, retired, bool(calls)))
+    (a, limited_a, retired_a, used), (b, limited_b, retired_b, unused) = runs
+    assert used and not unused
+    assert limited_a == limited_b and retired_a == retired_b
+    assert limited_a > 0 and retired_a > 0, (limited_a, retired_a)     # both boundaries act
+    for name, array in a.arrays().items():
+        _same(array, getattr(b, name), name)
