@@ -433,6 +433,72 @@ pseudo_iterations_serial = serial_twin(pseudo_iterations, fastmath=PAIR_SUM_FAST
 stress_speed_bounds_serial = serial_twin(stress_speed_bounds)
 
 
+@njit(cache=True)
+def solve_serial(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length, floe_thickness, strength,
+                 s11, s22, s12, offsets, neighbours, mdw_x, mdw_y, correction, corrected, bx, by, u_water, v_water,
+                 coriolis, water_coefficient, cos_turn, sin_turn, ghost_parent, ghost_reflection, ghost_offset,
+                 ecc_inv2, delta_min, cice_replacement, dt, alpha_scale, stiffness, alpha_min, evp_damping,
+                 min_iterations, max_iterations, tolerance, history, relaxation, threshold, uniform_alpha,
+                 stop_on_error, error_history, error_exclude, check_every, stall_window, stall_factor, retry,
+                 fallback_alpha_scale, error_tolerance):
+    """``ViscousPlastic.solve`` on one thread in one compiled call (small sets): the active
+    set (``stress_speed_bounds_serial`` at ``threshold``, mEVP with threshold > 0 only;
+    every particle otherwise), ``pseudo_iterations_serial`` at alpha_scale (with the stall
+    test of ``stall_window`` where ``retry``) and, where ``retry`` and the estimate did not
+    reach ``error_tolerance``, the step again from its start at ``fallback_alpha_scale``.
+    The same kernels, in the same order and with the same arguments, as the Python
+    sequence of ``solve``. Returns (iterations of both solves, residual, estimate, active
+    count, inactive count, largest inactive bound, stalled, iterations of the first solve
+    where redone else 0)."""
+    if method == MEVP and threshold > 0.0 and n_real > 0:
+        bound = stress_speed_bounds_serial(n_real, offsets, neighbours, mdw_x, mdw_y, mass, mass_density, strength,
+                                           ghost_parent, ghost_offset, bx, by, ecc_inv2, dt)
+        inactive = np.flatnonzero(bound <= threshold).astype(np.int64)
+        largest = 0.0     # the bounds are >= 0
+        for i in range(inactive.shape[0]):
+            largest = max(largest, bound[inactive[i]])
+    else:
+        inactive = np.zeros(0, np.int64)
+        largest = 0.0
+    n_active = n_real - inactive.shape[0]
+    n_all = u.shape[0]
+    saved = np.empty((5, n_all) if retry else (5, 0))
+    if retry:
+        for i in range(n_all):
+            saved[0, i] = u[i]
+            saved[1, i] = v[i]
+            saved[2, i] = s11[i]
+            saved[3, i] = s22[i]
+            saved[4, i] = s12[i]
+    window = stall_window if retry else 0
+    done, residual, estimate = pseudo_iterations_serial(
+        method, n_real, u, v, u_old, v_old, mass_density, smoothing_length, floe_thickness, strength, s11, s22, s12,
+        offsets, neighbours, mdw_x, mdw_y, correction, corrected, bx, by, u_water, v_water, coriolis,
+        water_coefficient, cos_turn, sin_turn, ghost_parent, ghost_reflection, ghost_offset, ecc_inv2, delta_min,
+        cice_replacement, dt, alpha_scale, stiffness, alpha_min, evp_damping, min_iterations, max_iterations,
+        tolerance, history, relaxation, inactive, uniform_alpha, stop_on_error, error_history, error_exclude,
+        check_every, window, stall_factor)
+    stalled = retry and n_active > 0 and done < max_iterations and not estimate < error_tolerance
+    first = 0
+    if retry and n_active > 0 and not estimate < error_tolerance:
+        for i in range(n_all):
+            u[i] = saved[0, i]
+            v[i] = saved[1, i]
+            s11[i] = saved[2, i]
+            s22[i] = saved[3, i]
+            s12[i] = saved[4, i]
+        first = done
+        done, residual, estimate = pseudo_iterations_serial(
+            method, n_real, u, v, u_old, v_old, mass_density, smoothing_length, floe_thickness, strength, s11, s22,
+            s12, offsets, neighbours, mdw_x, mdw_y, correction, corrected, bx, by, u_water, v_water, coriolis,
+            water_coefficient, cos_turn, sin_turn, ghost_parent, ghost_reflection, ghost_offset, ecc_inv2,
+            delta_min, cice_replacement, dt, fallback_alpha_scale, stiffness, alpha_min, evp_damping,
+            min_iterations, max_iterations, tolerance, history, relaxation, inactive, uniform_alpha, stop_on_error,
+            error_history, error_exclude, check_every, 0, stall_factor)
+        done += first
+    return done, residual, estimate, n_active, inactive.shape[0], largest, stalled, first
+
+
 @njit(cache=True, parallel=True)
 def explicit_stable_dt(mass_density, smoothing_length, strength, n_real, delta_min, ecc_inv2, stiffness):
     """min_k M_k l_k^2 / (c zeta_max,k (1 + e^-2)), zeta_max = P / (2 Delta_min): the
@@ -625,6 +691,54 @@ class ViscousPlastic:
         quiet = bound <= threshold
         return np.flatnonzero(~quiet).astype(np.int64), np.flatnonzero(quiet).astype(np.int64), bound
 
+    def _solve_serial(self, work, dt, params, history, stats, code, iterations, relaxation, ghost_offset, warnings):
+        """``solve`` on one thread: the active set, the iterations and the redone solve in one
+        compiled call (``solve_serial``); the same kernels, order and arguments as the
+        multi-thread sequence below, so the same result to the bit
+        (tests/solver/test_fused_rebuild.py)."""
+        on_error = code == MEVP and self.stopping == "error"
+        threshold = self.tolerance if self.active_set_bound is None else float(self.active_set_bound)
+        retry = on_error and self.fallback_alpha_scale is not None and self.fallback_alpha_scale > self.alpha_scale
+        error_history = np.zeros(history.shape[0])
+        done, residual, estimate, active, inactive, largest, stalled, first = solve_serial(
+            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
+            work.smoothing_length, work.floe_thickness, work.strength, work.s11, work.s22, work.s12,
+            work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
+            work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
+            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
+            params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", float(dt),
+            float(self.alpha_scale), float(self.stiffness), float(self.alpha_min), float(self.evp_damping),
+            int(self.min_iterations), iterations, float(self.error_tolerance if on_error else self.tolerance),
+            history, relaxation, float(threshold), bool(self.uniform_alpha), on_error, error_history,
+            float(self.error_exclude), int(self.error_check_every), int(self.stall_window), float(self.stall_factor),
+            bool(retry), float(self.fallback_alpha_scale or 0.0), float(self.error_tolerance))
+        if first:
+            how = "stalled above" if stalled else "did not reach"
+            warnings.append(f"mEVP error estimate {how} {self.error_tolerance:g} m/s in {first} "
+                            f"iterations at alpha_scale {self.alpha_scale:g}; redone at "
+                            f"{self.fallback_alpha_scale:g}")
+        if stats is not None:
+            stats["active"] = int(active)
+            stats["inactive"] = int(inactive)
+            stats["largest_inactive_bound"] = float(largest)
+            stats["stalled"] = bool(stalled)
+            stats["fallback_iterations"] = int(first)
+            stats["error_estimate"] = float(estimate) if on_error else float("nan")
+            stats["error_history"] = error_history[:done].copy()
+        return self._finish(code, on_error, active, done, residual, estimate, warnings, dt)
+
+    def _finish(self, code, on_error, active, done, residual, estimate, warnings, dt):
+        if on_error and active and not estimate < self.error_tolerance:
+            warnings.append(f"mEVP stopped at {done} iterations with error estimate {estimate:.3g} m/s "
+                            f"above error tolerance {self.error_tolerance:g} m/s")
+        elif code == MEVP and not on_error and active and residual >= self.tolerance:
+            warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
+                            f"above tolerance {self.tolerance:g} m/s")
+        if not np.isfinite(residual):
+            raise UnstableError(f"viscous-plastic solver ({self.method}) diverged at dt = {dt:g} s "
+                                f"(non-finite velocity increment)")
+        return done, residual, warnings
+
     def solve(self, work: Workspace, dt: float, params, history: np.ndarray | None = None,
               stats: dict | None = None) -> tuple[int, float, list[str]]:
         """Advance velocity and stress of the real particles in place.
@@ -655,6 +769,9 @@ class ViscousPlastic:
             history = np.zeros(iterations)
         relaxation = np.empty(work.n_real)
         ghost_offset = self._ghost_offset(work)
+        if numba.get_num_threads() == 1:
+            return self._solve_serial(work, dt, params, history, stats, code, iterations, relaxation, ghost_offset,
+                                      warnings)
         active, inactive, bound = self.active_set(work, dt, params, ghost_offset)
         if stats is not None:
             stats["active"] = int(active.size)
@@ -705,13 +822,4 @@ class ViscousPlastic:
             stats["error_history"] = error_history[:done].copy()
         if stats is not None and "fallback_iterations" not in stats:
             stats["fallback_iterations"] = 0
-        if on_error and active.size and not estimate < self.error_tolerance:
-            warnings.append(f"mEVP stopped at {done} iterations with error estimate {estimate:.3g} m/s "
-                            f"above error tolerance {self.error_tolerance:g} m/s")
-        elif code == MEVP and not on_error and active.size and residual >= self.tolerance:
-            warnings.append(f"mEVP stopped at {done} iterations with residual {residual:.3g} m/s "
-                            f"above tolerance {self.tolerance:g} m/s")
-        if not np.isfinite(residual):
-            raise UnstableError(f"viscous-plastic solver ({self.method}) diverged at dt = {dt:g} s "
-                                f"(non-finite velocity increment)")
-        return done, residual, warnings
+        return self._finish(code, on_error, active.size, done, residual, estimate, warnings, dt)

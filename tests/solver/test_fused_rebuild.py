@@ -3,6 +3,7 @@ the cache and the state of the general ``DynamicsModel._prepare`` path to the bi
 run on it steps to the bit of a run on the general path."""
 import dataclasses
 
+import numba
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from solver.boundaries_raster import LandRaster
 from solver.model import DynamicsModel
 from solver.params import IceParams
 from solver.rheology import make_rheology
+from solver.small_sets import load_velocity_stress
 
 
 def _coast():
@@ -136,3 +138,68 @@ def test_fused_substep_is_the_general_path_to_the_bit(rheology):
     assert limited_a > 0 and retired_a > 0, (limited_a, retired_a)     # both boundaries act
     for name, array in a.arrays().items():
         _same(array, getattr(b, name), name)
+
+
+@pytest.mark.parametrize("options", [
+    {"stopping": "error", "alpha_scale": 0.2},                                  # the scene defaults
+    {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-9, "max_iterations": 120},   # redone at c~ 0.5
+    {"active_set_bound": 2e-2},                                                 # a larger active-set bound
+    {"method": "evp", "evp_subcycles": 60},
+])
+def test_one_call_solve_is_the_python_sequence_to_the_bit(options, monkeypatch):
+    """``ViscousPlastic.solve`` on one thread (``solve_serial``, one compiled call) against
+    its Python sequence with the same serial kernels (reached by reporting two threads to
+    the module): the same velocities, stresses, iterations, statistics and warnings."""
+    import types
+
+    import solver.rheology.viscous_plastic as vp
+
+    results = []
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.setattr(vp, "numba", types.SimpleNamespace(get_num_threads=lambda: 2))
+            monkeypatch.setattr(vp, "pseudo_iterations", vp.pseudo_iterations_serial)
+            monkeypatch.setattr(vp, "stress_speed_bounds", vp.stress_speed_bounds_serial)
+        model = DynamicsModel(IceParams(), make_rheology("viscous-plastic", **options), gradient_correction=True,
+                              land=_coast())
+        state = _state()
+        state.floe_thickness[:7] = 0.02                  # a thin row
+        state.x[48], state.y[48] = 27e3, 17e3            # a lone floe: no neighbours, left at free drift
+        model.initialise(state)
+        rng = np.random.default_rng(9)
+        log = []
+        for _ in range(6):
+            forcing = uniform_forcing(state.n, u_air=rng.normal(-10.0, 3.0, state.n),
+                                      v_air=rng.normal(-6.0, 3.0, state.n))
+            work = model._prepare(state)
+            stats: dict = {}
+            history = np.zeros(2000)
+            model._load_forcing(work, state, forcing, model._cache["index"], 1800.0)
+            idx = model._cache["index"]
+            load_velocity_stress(idx, state.u, state.v, state.s11, state.s22, state.s12, work.ghost_parent,
+                                 work.ghost_reflection, work.u, work.v, work.u_old, work.v_old, work.s11, work.s22,
+                                 work.s12)
+            threads = numba.get_num_threads()
+            numba.set_num_threads(1)          # as in a small-set step: the one-thread path
+            try:
+                done, residual, warnings = model.rheology.solve(work, 1800.0, model.params, history, stats)
+            finally:
+                numba.set_num_threads(threads)
+            log.append((done, residual, warnings, stats, history.copy(), work.u.copy(), work.v.copy(),
+                        work.s11.copy(), work.s22.copy(), work.s12.copy()))
+            model.step(state, forcing, 1800.0)
+        results.append(log)
+        monkeypatch.undo()
+    for a, b in zip(*results):
+        assert a[0] == b[0] and a[2] == b[2]
+        _same(np.float64(a[1]), np.float64(b[1]), "residual")
+        assert a[3].keys() == b[3].keys()
+        for key in a[3]:
+            _same(np.asarray(a[3][key]), np.asarray(b[3][key]), key)
+        for got, expected in zip(a[4:], b[4:]):
+            _same(got, expected, "arrays")
+    first = results[0]
+    if options.get("error_tolerance") == 1e-9:
+        assert any(stats["fallback_iterations"] > 0 for _, _, _, stats, *_ in first)
+    if options.get("method") != "evp":
+        assert all(stats["inactive"] > 0 for _, _, _, stats, *_ in first)
