@@ -10,12 +10,14 @@
   their schedules. ``run()`` is short: step, then write whatever is due.
 
 One dynamics step (shared docs/architecture.md):
-1. geographic positions of the particles by the inverse local projection, and
-   ``state.lat`` for the Coriolis parameter;
+1. geographic positions of the particles by the inverse local projection
+   (``LocalProjection.geographic``: for large particle sets pyproj's inverse tabulated
+   and interpolated, within 1e-7 m), and ``state.lat`` for the Coriolis parameter;
 2. wind and water velocity (east/north) from the environment at the middle of the
    step, t_n + dt/2 (the solver's centred convention, solver.model.DynamicsModel.step);
 3. rotation of east/north vectors onto the projection's x/y axes:
-   (u_x, v_y) = R(alpha) (u_east, v_north), alpha = ``LocalProjection.vector_rotation``;
+   (u_x, v_y) = R(alpha) (u_east, v_north), alpha the direction of the image of the
+   parallel (``LocalProjection.vector_rotation``; refreshed every thermo_every steps);
 4. the dynamics step, then a check that every active particle is finite.
 Around the solver (forecast.skips, recorded in run.json ``bookkeeping.skips``): the step
 runs as free drift while the stress bound says internal stress cannot matter, and a
@@ -171,10 +173,11 @@ class ForecastModel:
         self._state_names = tuple(state.arrays())   # the state's array fields, in order
 
     # ------------------------------------------------------------- geography
-    def positions(self):
-        """lon, lat (degrees) of every particle."""
-        lon, lat = self.projection.inverse(self.state.x, self.state.y)
-        return np.asarray(lon, float), np.asarray(lat, float)
+    def positions(self, rotation: bool = False):
+        """lon, lat (degrees) of every particle, and with ``rotation`` the east -> x angle
+        there (lon, lat, angle; :meth:`rotation`), by ``LocalProjection.geographic`` (an
+        interpolated table of the inverse projection for large particle sets)."""
+        return self.projection.geographic(self.state.x, self.state.y, rotation)
 
     def rotation(self, lon, lat):
         return self.projection.vector_rotation(lon, lat)
@@ -220,8 +223,8 @@ class ForecastModel:
         alive = st.alive
         grads = []
         for dx, dy in ((SSH_OFFSET_M, 0.0), (0.0, SSH_OFFSET_M)):
-            plus = self.projection.inverse(st.x[alive] + dx, st.y[alive] + dy)
-            minus = self.projection.inverse(st.x[alive] - dx, st.y[alive] - dy)
+            plus = self.projection.geographic(st.x[alive] + dx, st.y[alive] + dy)
+            minus = self.projection.geographic(st.x[alive] - dx, st.y[alive] - dy)
             high = self.environment.sample([SSH], when, *plus)[SSH]
             low = self.environment.sample([SSH], when, *minus)[SSH]
             full = np.zeros(st.n)
@@ -343,10 +346,11 @@ class ForecastModel:
         middle; the east/north -> x/y rotation is refreshed when asked (every
         thermo_every steps, as the particles drift)."""
         st = self.state
-        lon, lat = self.positions()
-        st.lat[:] = lat
         if self._angle is None or refresh_angle:
-            self._angle = self.rotation(lon, lat)
+            lon, lat, self._angle = self.positions(rotation=True)
+        else:
+            lon, lat = self.positions()
+        st.lat[:] = lat
         forcing = self.dynamics_forcing(self.time_at(start + 0.5 * dt), lon, lat, self._angle)
         try:
             return dynamics.step(st, forcing, dt)
@@ -421,8 +425,7 @@ class ForecastModel:
     # ------------------------------------------------------------- writers' view
     def snapshot(self, iteration: int, dt: float) -> Snapshot:
         st = self.state
-        lon, lat = self.positions()
-        angle = self.rotation(lon, lat)
+        lon, lat, angle = self.positions(rotation=True)
         u_east, v_north = rotate(st.u, st.v, -angle)
         return Snapshot(time=self.time_at(iteration * dt), iteration=iteration, lon=lon, lat=lat, x=st.x.copy(),
                         y=st.y.copy(), u_east=u_east, v_north=v_north, mass=st.mass.copy(),
