@@ -52,12 +52,39 @@ def _sample_point(xk, yk, x0, y0, dx, dy, signed, grad_x, grad_y):
     fx = (xk - x0) / dx - 0.5
     fy = (yk - y0) / dy - 0.5
     s = _bilinear_at(signed, fx, fy, nx, ny)
+    n_x, n_y = _normal_at(fx, fy, nx, ny, grad_x, grad_y)
+    return s, n_x, n_y
+
+
+@njit(cache=True, inline="always")
+def _normal_at(fx, fy, nx, ny, grad_x, grad_y):
+    """The unit normal into land -grad s / |grad s| at fractional cell-centre coordinates
+    (fx, fy) inside the raster ((0, 0) where the gradient vanishes)."""
     gx = _bilinear_at(grad_x, fx, fy, nx, ny)
     gy = _bilinear_at(grad_y, fx, fy, nx, ny)
     norm = math.hypot(gx, gy)
     if norm > 0:
-        return s, -gx / norm, -gy / norm
-    return s, 0.0, 0.0
+        return -gx / norm, -gy / norm
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _distance_point(xk, yk, x0, y0, dx, dy, signed):
+    """(s, fx, fy): the signed distance of ``_sample_point`` alone, and the fractional
+    cell-centre coordinates for ``_normal_at`` (s = OUTSIDE, fx = NaN outside the raster).
+    The kernels below sample the normal only where the distance says it can matter:
+    most particles are far from the coast."""
+    ny, nx = signed.shape
+    if not (xk >= x0 and xk < x0 + nx * dx and yk >= y0 and yk < y0 + ny * dy):
+        return OUTSIDE, math.nan, math.nan
+    fx = (xk - x0) / dx - 0.5
+    fy = (yk - y0) / dy - 0.5
+    return _bilinear_at(signed, fx, fy, nx, ny), fx, fy
+
+
+#: a particle's velocity into the coast V . n is at most |V| (1 + a few 1e-16) for a unit
+#: normal; a cap above |V| (1 + SPEED_SLACK) cannot be exceeded, and the normal is not sampled
+SPEED_SLACK = 1e-9
 
 
 @njit(cache=True)
@@ -76,10 +103,14 @@ def coast_limit_velocity(x, y, u, v, margin, dt, x0, y0, dx, dy, signed, grad_x,
     """Velocity into the coast capped so that a particle reaches at most the margin within
     dt: with V_n = V . n and cap = (s - margin) / dt, V -= max(V_n - cap, 0) n where the
     normal is defined (|n| > 0.5); limited[k] set where capped (in place)."""
+    ny, nx = signed.shape
     for k in range(x.shape[0]):
-        s, nxk, nyk = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
-        normal = u[k] * nxk + v[k] * nyk
+        s, fx, fy = _distance_point(x[k], y[k], x0, y0, dx, dy, signed)
         cap = (s - margin[k]) / dt
+        if cap > math.hypot(u[k], v[k]) * (1.0 + SPEED_SLACK):
+            continue                       # cannot reach the margin within dt: unchanged
+        nxk, nyk = (0.0, 0.0) if math.isnan(fx) else _normal_at(fx, fy, nx, ny, grad_x, grad_y)
+        normal = u[k] * nxk + v[k] * nyk
         hit = normal > cap and math.hypot(nxk, nyk) > 0.5
         excess = normal - cap if hit else 0.0
         u[k] = u[k] - excess * nxk
@@ -92,10 +123,14 @@ def coast_limit_velocity(x, y, u, v, margin, dt, x0, y0, dx, dy, signed, grad_x,
 def coast_enforce_positions(x, y, margin, passes, x0, y0, dx, dy, signed, grad_x, grad_y):
     """Particles closer to land than margin / 2 (or on it) pushed back along the normal to
     the margin, s -> margin, re-checked up to ``passes`` times (in place)."""
+    ny, nx = signed.shape
     for k in range(x.shape[0]):
         for _ in range(passes):
-            s, nxk, nyk = _sample_point(x[k], y[k], x0, y0, dx, dy, signed, grad_x, grad_y)
-            if not (s < 0.5 * margin[k] and math.hypot(nxk, nyk) > 0.5):
+            s, fx, fy = _distance_point(x[k], y[k], x0, y0, dx, dy, signed)
+            if not s < 0.5 * margin[k]:
+                break
+            nxk, nyk = _normal_at(fx, fy, nx, ny, grad_x, grad_y)
+            if not math.hypot(nxk, nyk) > 0.5:
                 break
             push = margin[k] - s
             x[k] -= push * nxk
@@ -133,8 +168,20 @@ def coast_ghosts(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y):
     nx_all = np.empty(n)
     ny_all = np.empty(n)
     near = np.empty(n, np.bool_)
-    count = coast_ghost_candidates(x, y, radius, x0, y0, dx, dy, signed, grad_x, grad_y, s_all, nx_all, ny_all,
-                                   near)
+    rows, cols = signed.shape
+    count = 0
+    for k in range(n):      # coast_ghost_candidates, the normal sampled only within the radius
+        s, fx, fy = _distance_point(x[k], y[k], x0, y0, dx, dy, signed)
+        close = s < radius[k]
+        if close:
+            nxk, nyk = _normal_at(fx, fy, cols, rows, grad_x, grad_y)
+            close = math.hypot(nxk, nyk) > 0.5
+            s_all[k] = s
+            nx_all[k] = nxk
+            ny_all[k] = nyk
+        near[k] = close
+        if close:
+            count += 1
     parent = np.empty(count, np.int64)
     gx = np.empty(count)
     gy = np.empty(count)
