@@ -34,6 +34,7 @@ class LocalProjection:
     _fwd: Transformer = field(init=False, repr=False)
     _inv: Transformer = field(init=False, repr=False)
     _table: object = field(init=False, repr=False, default=None, compare=False)
+    _expected: tuple | None = field(init=False, repr=False, default=None, compare=False)
 
     def __post_init__(self):
         crs = f"+proj=aeqd +lat_0={self.lat0} +lon_0={self.lon0} +datum=WGS84 +units=m +no_defs"
@@ -106,16 +107,26 @@ class LocalProjection:
                 angle[outside] = self.vector_rotation(lon_o, lat_o)
         return (lon, lat, angle) if rotation else (lon, lat)
 
+    def expect_extent(self, extent) -> None:
+        """Points of :meth:`geographic` are expected within ``extent`` (x_min, y_min,
+        x_max, y_max) m (the particles' open boundary): a table built later covers it as
+        well as the points it is built for. Costs nothing until a table is built."""
+        self._expected = tuple(float(v) for v in extent)
+
     def _table_for(self, x, y):
-        """The interpolation table, built on first use around these points (None when
-        the projection cannot be tabulated here)."""
+        """The interpolation table, built on first use around these points and the
+        expected extent (None when the projection cannot be tabulated here)."""
         table = self._table
         if table is None:
             finite = np.isfinite(x) & np.isfinite(y)
             if not finite.any():
                 return None
-            table = InverseTable.build(self, (float(x[finite].min()), float(y[finite].min()),
-                                              float(x[finite].max()), float(y[finite].max())))
+            extent = [float(x[finite].min()), float(y[finite].min()), float(x[finite].max()),
+                      float(y[finite].max())]
+            if self._expected is not None and all(math.isfinite(v) for v in self._expected):
+                extent = [min(extent[0], self._expected[0]), min(extent[1], self._expected[1]),
+                          max(extent[2], self._expected[2]), max(extent[3], self._expected[3])]
+            table = InverseTable.build(self, tuple(extent))
             self._table = table if table is not None else False
         return table or None
 

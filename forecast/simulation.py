@@ -593,6 +593,8 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
         thermo_params = ThermoParams(ice_density=phys.ice_density, air_density=phys.air_density,
                                      ocean_heat_flux=phys.ocean_heat_flux)
         thermo = make_thermo(num.thermodynamics_model, thermo_params, state.n)
+    if inputs.open_boundary is not None and hasattr(inputs.projection, "expect_extent"):
+        inputs.projection.expect_extent(inputs.open_boundary)   # the particles stay inside it
     start = np.datetime64(scene.start.replace(tzinfo=None), "ms")
     every = int(round(num.dt_thermodynamics / num.dt_dynamics))
     model = ForecastModel(state, inputs.projection, inputs.environment, dynamics, thermo, start, every,

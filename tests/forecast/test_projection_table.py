@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forecast.projection import TABLE_CHECK_M, TABLE_MIN_POINTS, InverseTable, LocalProjection, box_ring
+from forecast.projection import (TABLE_CHECK_M, TABLE_MIN_POINTS, InverseTable, LocalProjection, _table_inverse,
+                                 box_ring)
 
 BOHAI = (117.5, 37.0, 122.5, 41.0)
 EARTH_RADIUS_M = 6_371_000.0
@@ -117,3 +118,26 @@ def test_table_spacing_keeps_the_stated_accuracy(spacing):
     # the error scales as h^4: 8 km is 16 times the 4 km default's 1e-7 m, still
     # within the 1e-4 m the build check accepts
     assert np.max(_distance_m(lon, lat, lon_p, lat_p)) < (POSITION_TOLERANCE_M if spacing <= 4000 else TABLE_CHECK_M)
+
+
+def test_an_expected_extent_widens_the_table():
+    projection, x, y = _bohai_points()
+    corner = (x < x.min() + 20e3) & (y < y.min() + 20e3)        # particles in one corner only
+    rng = np.random.default_rng(4)
+    xs = np.concatenate([x[corner], rng.uniform(x.min(), x.min() + 20e3, TABLE_MIN_POINTS)])
+    ys = np.concatenate([y[corner], rng.uniform(y.min(), y.min() + 20e3, TABLE_MIN_POINTS)])
+    plain = LocalProjection.for_bbox(BOHAI)
+    plain.geographic(xs, ys)
+    projection.expect_extent((x.min(), y.min(), x.max(), y.max()))
+    projection.geographic(xs, ys)
+    plain_end = plain._table.x0 + plain._table.spacing * plain._table.nodes_lat.shape[1]
+    assert plain_end + 50e3 < x.max()      # the corner's table ends well short of the box's far side
+    assert projection._table.x0 <= x.min() and projection._table.nodes_lat.size > plain._table.nodes_lat.size
+    lon, lat = projection.geographic(x, y)
+    outside = np.empty(x.shape, np.bool_)
+    t = projection._table
+    missed = _table_inverse(t.nodes_lon, t.nodes_lat, t.x0, t.y0, t.spacing, projection.lon0, x, y,
+                            np.empty(x.shape), np.empty(x.shape), np.empty(0), False, 1e-4, outside)
+    assert missed == 0
+    lon_p, lat_p = projection.inverse(x, y)
+    assert np.max(_distance_m(lon, lat, lon_p, lat_p)) < POSITION_TOLERANCE_M
