@@ -87,12 +87,13 @@ class LocalProjection:
         further east, that point found by Newton steps on the table. Smaller sets, points
         outside the table and projections the table cannot follow go to pyproj
         (:meth:`inverse`, :meth:`vector_rotation`)."""
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        y = np.ascontiguousarray(y, dtype=np.float64)
-        table = self._table_for(x, y) if x.ndim == 1 and x.size >= TABLE_MIN_POINTS else None
+        table = None
+        if np.size(x) >= TABLE_MIN_POINTS and np.ndim(x) == 1:
+            x = np.ascontiguousarray(x, dtype=np.float64)
+            y = np.ascontiguousarray(y, dtype=np.float64)
+            table = self._table_for(x, y)
         if table is None:
             lon, lat = self.inverse(x, y)
-            lon, lat = np.asarray(lon, float), np.asarray(lat, float)
             return (lon, lat, self.vector_rotation(lon, lat)) if rotation else (lon, lat)
         lon = np.empty(x.shape)
         lat = np.empty(x.shape)
