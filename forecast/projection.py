@@ -13,7 +13,7 @@ from pyproj import Transformer
 #: directly and never pay for building one
 TABLE_MIN_POINTS = 4096
 TABLE_SPACING_M = 4000.0    # m between the table's nodes
-TABLE_PAD_M = 100_000.0     # m around the first points' bounding box (particles drift)
+TABLE_PAD_M = 100_000.0     # m around the expected extent or the first points' bounding box
 #: the table is used only if it reproduces pyproj at its check points to this (m; it does
 #: to about 1e-8 m over Bohai: tests/forecast/test_projection_table.py)
 TABLE_CHECK_M = 1e-4
@@ -110,24 +110,27 @@ class LocalProjection:
 
     def expect_extent(self, extent) -> None:
         """Points of :meth:`geographic` are expected within ``extent`` (x_min, y_min,
-        x_max, y_max) m (the particles' open boundary): a table built later covers it as
-        well as the points it is built for. Costs nothing until a table is built."""
+        x_max, y_max) m (the particles' open boundary): a table built later covers that
+        extent, whatever the points it is first built for, so a run resumed from a
+        checkpoint interpolates on the same table as the run it continues. Costs nothing
+        until a table is built."""
         self._expected = tuple(float(v) for v in extent)
 
     def _table_for(self, x, y):
-        """The interpolation table, built on first use around these points and the
-        expected extent (None when the projection cannot be tabulated here)."""
+        """The interpolation table, built on first use over the expected extent, or
+        around these points when none is expected (None when the projection cannot be
+        tabulated here)."""
         table = self._table
         if table is None:
-            finite = np.isfinite(x) & np.isfinite(y)
-            if not finite.any():
-                return None
-            extent = [float(x[finite].min()), float(y[finite].min()), float(x[finite].max()),
-                      float(y[finite].max())]
             if self._expected is not None and all(math.isfinite(v) for v in self._expected):
-                extent = [min(extent[0], self._expected[0]), min(extent[1], self._expected[1]),
-                          max(extent[2], self._expected[2]), max(extent[3], self._expected[3])]
-            table = InverseTable.build(self, tuple(extent))
+                extent = self._expected
+            else:
+                finite = np.isfinite(x) & np.isfinite(y)
+                if not finite.any():
+                    return None
+                extent = (float(x[finite].min()), float(y[finite].min()), float(x[finite].max()),
+                          float(y[finite].max()))
+            table = InverseTable.build(self, extent)
             self._table = table if table is not None else False
         return table or None
 

@@ -120,7 +120,7 @@ def test_table_spacing_keeps_the_stated_accuracy(spacing):
     assert np.max(_distance_m(lon, lat, lon_p, lat_p)) < (POSITION_TOLERANCE_M if spacing <= 4000 else TABLE_CHECK_M)
 
 
-def test_an_expected_extent_widens_the_table():
+def test_an_expected_extent_fixes_the_table():
     projection, x, y = _bohai_points()
     corner = (x < x.min() + 20e3) & (y < y.min() + 20e3)        # particles in one corner only
     rng = np.random.default_rng(4)
@@ -128,16 +128,26 @@ def test_an_expected_extent_widens_the_table():
     ys = np.concatenate([y[corner], rng.uniform(y.min(), y.min() + 20e3, TABLE_MIN_POINTS)])
     plain = LocalProjection.for_bbox(BOHAI)
     plain.geographic(xs, ys)
-    projection.expect_extent((x.min(), y.min(), x.max(), y.max()))
-    projection.geographic(xs, ys)
     plain_end = plain._table.x0 + plain._table.spacing * plain._table.nodes_lat.shape[1]
     assert plain_end + 50e3 < x.max()      # the corner's table ends well short of the box's far side
-    assert projection._table.x0 <= x.min() and projection._table.nodes_lat.size > plain._table.nodes_lat.size
-    lon, lat = projection.geographic(x, y)
-    outside = np.empty(x.shape, np.bool_)
+    box = (x.min(), y.min(), x.max(), y.max())
+    projection.expect_extent(box)
+    projection.geographic(xs, ys)
     t = projection._table
+    outside = np.empty(x.shape, np.bool_)
     missed = _table_inverse(t.nodes_lon, t.nodes_lat, t.x0, t.y0, t.spacing, projection.lon0, x, y,
                             np.empty(x.shape), np.empty(x.shape), np.empty(0), False, 1e-4, outside)
-    assert missed == 0
+    assert missed == 0                     # the expected extent's table covers the whole box
+    lon, lat = projection.geographic(x, y)
     lon_p, lat_p = projection.inverse(x, y)
     assert np.max(_distance_m(lon, lat, lon_p, lat_p)) < POSITION_TOLERANCE_M
+    # first built for other points (a run resumed with drifted and retired particles),
+    # the same extent gives the same table, so the same positions to the bit
+    resumed = LocalProjection.for_bbox(BOHAI)
+    resumed.expect_extent(box)
+    resumed.geographic(np.concatenate([x[::2], [1e7]]), np.concatenate([y[::2], [0.0]]))
+    np.testing.assert_array_equal(resumed._table.nodes_lat, t.nodes_lat)
+    np.testing.assert_array_equal(resumed._table.nodes_lon, t.nodes_lon)
+    lon_r, lat_r = resumed.geographic(x, y)
+    np.testing.assert_array_equal(lon_r, lon)
+    np.testing.assert_array_equal(lat_r, lat)
