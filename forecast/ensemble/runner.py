@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import shutil
+import threading
 import time as wallclock
 import uuid
 from contextlib import contextmanager
@@ -171,60 +173,121 @@ def _executing_keys(dask_worker) -> list[str]:
     return [str(ts.key) for ts in dask_worker.state.executing]
 
 
-def _report_running(client, members_by_key: dict, seen: set, on_member) -> None:
-    """on_member(m, "running", {"worker": address}) for each member that has started
-    computing on a worker since the last call (each worker is asked which tasks it is
-    executing; the scheduler's ``processing`` also counts tasks merely queued on a worker).
-    A member that finishes between two polls may be reported done only; a worker that
-    does not answer (it is dying) is skipped."""
-    for worker, keys in client.run(_executing_keys, on_error="ignore").items():
-        for key in keys:
-            member = members_by_key.get(key)
-            if member is not None and member not in seen:
-                seen.add(member)
+#: seconds between two looks at ``cancel`` while the members run: the longest the member
+#: loop waits for a member to complete before it looks again (docs/service.md, Cancellation)
+POLL_S = 1.0
+
+
+class _RunningWatch(threading.Thread):
+    """Asks every worker, once every ``interval_s``, which member tasks it is executing
+    (the scheduler's ``processing`` also counts tasks merely queued on a worker), and
+    queues each member seen for the first time in ``started`` as (member, worker address)
+    for the member loop to report.
+
+    A thread of its own, off the loop that polls ``cancel``: ``Client.run`` takes no
+    timeout and waits for every worker's answer, so one worker that does not answer (its
+    event loop held up behind a long kernel on a loaded machine, the process stopped or
+    dying) holds the call up for as long; in the member loop it held up the cancel past
+    the service's grace period. Here it holds up only the next "running" reports. The
+    thread is never joined: ``stopping`` ends it after the call in progress returns or
+    fails (the client closed)."""
+
+    def __init__(self, client, members_by_key: dict, interval_s: float = POLL_S):
+        super().__init__(name="ensemble-running-watch", daemon=True)
+        self.client, self.members_by_key, self.interval_s = client, members_by_key, interval_s
+        self.started: queue.SimpleQueue = queue.SimpleQueue()
+        self.stopping = threading.Event()
+
+    def run(self) -> None:
+        seen: set[int] = set()
+        while not self.stopping.is_set():
+            try:
+                answers = self.client.run(_executing_keys, on_error="ignore")
+            except Exception:  # noqa: BLE001 - the client closed, or a scheduler hiccup: try again
+                answers = {}
+            for worker, keys in answers.items():
+                for key in keys:
+                    member = self.members_by_key.get(key)
+                    if member is not None and member not in seen:
+                        seen.add(member)
+                        self.started.put((member, worker))
+            self.stopping.wait(self.interval_s)
+
+    def report(self, finished: set, on_member) -> None:
+        """on_member(m, "running", {"worker": address}) for each member the workers were
+        seen executing since the last call, but not one already reported done or failed."""
+        while True:
+            try:
+                member, worker = self.started.get_nowait()
+            except queue.Empty:
+                return
+            if member not in finished:
                 on_member(member, "running", {"worker": worker})
 
 
-def _gather(client, futures: dict, progress, cancel, on_member) -> list:
-    """Results of the member futures as they complete (polling ``cancel`` every second);
-    the first refused or failed member cancels the rest and raises."""
+def _gather(client, futures: dict, progress, cancel, on_member, poll_s: float = POLL_S) -> list:
+    """Results of the member futures as they complete; the first refused or failed member
+    cancels the rest and raises. ``cancel`` is polled at least every ``poll_s`` seconds and
+    before each member's callbacks; no call in this loop waits on a worker's answer
+    (the "running" reports come from a _RunningWatch thread), so a cancel is honoured
+    within ``poll_s`` plus the callbacks' own time and the scheduler's answer to the
+    cancel of the members."""
     from distributed import wait
 
     results = []
     total = len(futures)
     pending = set(futures)
-    members_by_key = {future.key: member for future, member in futures.items()}
-    seen_running: set[int] = set()
-    while pending:
+    finished: set[int] = set()
+
+    def honour_cancel() -> None:
         if cancel is not None and cancel():
             client.cancel(list(futures))
             raise Cancelled(f"cancelled with {len(results)} of {total} members done")
-        if on_member is not None:
-            _report_running(client, members_by_key, seen_running, on_member)
-        try:
-            done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
-        except TimeoutError:
-            continue
-        for future in done:
-            member = futures[future]
+
+    watch = None
+    if on_member is not None:
+        watch = _RunningWatch(client, {future.key: member for future, member in futures.items()}, poll_s)
+        watch.start()
+    try:
+        while pending:
+            honour_cancel()
+            if watch is not None:
+                watch.report(finished, on_member)
             try:
-                result = future.result()
-            except Exception as exc:
-                client.cancel(list(futures))
+                done, pending = wait(pending, timeout=poll_s, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                continue
+            for future in done:
+                honour_cancel()
+                member = futures[future]
+                finished.add(member)
+                try:
+                    result = future.result()
+                except Exception as exc:
+                    client.cancel(list(futures))
+                    if on_member is not None:
+                        on_member(member, "failed", {"error": f"{type(exc).__name__}: {exc}"})
+                    raise RuntimeError(f"ensemble member {member} failed: {type(exc).__name__}: {exc}") from exc
+                if isinstance(result, MemberFailure):
+                    client.cancel(list(futures))
+                    if on_member is not None:
+                        on_member(member, "failed", {"error": result.message})
+                    raise UserError(f"ensemble member {member}: {result.message}")
+                results.append(result)
                 if on_member is not None:
-                    on_member(member, "failed", {"error": f"{type(exc).__name__}: {exc}"})
-                raise RuntimeError(f"ensemble member {member} failed: {type(exc).__name__}: {exc}") from exc
-            if isinstance(result, MemberFailure):
-                client.cancel(list(futures))
-                if on_member is not None:
-                    on_member(member, "failed", {"error": result.message})
-                raise UserError(f"ensemble member {member}: {result.message}")
-            results.append(result)
-            if on_member is not None:
-                on_member(member, "done", {"wall_s": result.wall_s, "host": result.host})
-            if progress is not None:
-                progress(0.05 + 0.9 * len(results) / total, f"member {member} done ({len(results)}/{total})")
+                    on_member(member, "done", {"wall_s": result.wall_s, "host": result.host})
+                if progress is not None:
+                    progress(0.05 + 0.9 * len(results) / total, f"member {member} done ({len(results)}/{total})")
+    finally:
+        if watch is not None:
+            watch.stopping.set()
     return sorted(results, key=lambda r: r.member)
+
+
+def _stop_if_cancelled(cancel) -> None:
+    """Cancelled when ``cancel()`` says so (before any member was submitted)."""
+    if cancel is not None and cancel():
+        raise Cancelled("cancelled before the members were submitted")
 
 
 def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers: int | None = None,
@@ -237,7 +300,8 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     member's "submitted", "running" once a worker has started it (info: worker; polled
     every second, so a member quicker than that may skip it), then "done" (info: wall_s,
     host) or "failed" (info: error);
-    cancel(): polled every second, True stops the run (Cancelled)."""
+    cancel(): True stops the run (Cancelled); looked at before connecting to the cluster,
+    after scattering the inputs and at least every second while the members run (_gather)."""
     from forecast.pipeline import ingest
     from forecast.report.runinfo import software_versions
     from forecast.scene import canonical_json, scene_digest
@@ -261,10 +325,12 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
         for draw in draws:
             perturb_scene(scene, draw)   # refuse out-of-bounds perturbed settings before any member runs
         reference = open_reference(scene, settings)  # and a bad reference file or time
+        _stop_if_cancelled(cancel)
         with ensemble_client(scheduler, workers, settings.members) as client:
             t = wallclock.perf_counter()
             shared = client.scatter(inputs, broadcast=True, hash=False)
             timings["scatter_s"] = wallclock.perf_counter() - t
+            _stop_if_cancelled(cancel)
             token = uuid.uuid4().hex[:8]
             futures = {client.submit(run_member, shared, scene, digest, p, retries=settings.retries, pure=False,
                                      key=f"icedrift-member-{p.member:04d}-{token}"): p.member for p in draws}

@@ -289,3 +289,42 @@ def test_existing_cluster_workers_must_run_this_version(cluster, monkeypatch):
     monkeypatch.setattr(runner, "_icedrift_version", lambda: "0.0.0-other")
     with pytest.raises(UserError, match="runs icedrift .*, this client 0.0.0-other"):
         runner._check_workers(client, "tcp://test")
+
+
+def test_cancel_is_honoured_while_a_worker_does_not_answer(cluster):
+    """One worker that does not answer (here stopped with SIGSTOP; in service, its event
+    loop held up behind a long kernel on a loaded machine) holds every ``Client.run`` up for
+    as long: the member loop still sees the cancel within its poll, not when the worker
+    answers again (the service kills a worker process that takes CANCEL_GRACE_S = 10 s)."""
+    from forecast.ensemble.runner import _gather
+    from forecast.errors import Cancelled
+
+    client = cluster[1]
+    pids = client.run(os.getpid)
+    futures = {client.submit(_member_after, 4.0, m, pure=False): m for m in range(2)}
+    stopped = next(iter(pids.values()))
+    os.kill(stopped, signal.SIGSTOP)
+    # the worker answers again after 15 s, past the service's grace period, so that a loop
+    # that waits for it ends (and fails below) instead of hanging the test
+    resume = threading.Timer(15.0, os.kill, (stopped, signal.SIGCONT))
+    resume.start()
+    seen = []
+    try:
+        started = time.monotonic()
+        with pytest.raises(Cancelled):
+            _gather(client, futures, None, lambda: time.monotonic() - started > 2.0,
+                    lambda m, status, info: seen.append((m, status)))
+        took = time.monotonic() - started
+    finally:
+        resume.cancel()
+        os.kill(stopped, signal.SIGCONT)
+    # asked at 2 s: one 1 s poll, the scheduler's answer to the cancel of the members and
+    # room for two loaded cores; the loop that waited for the stopped worker took 15 s
+    assert took < 2.0 + 4.0, took
+    assert (0, "done") not in seen and (1, "done") not in seen   # cancelled before the 4 s members ended
+    # the watch thread, whose call the stopped worker held up, ends once the worker answers
+    deadline = time.monotonic() + 20.0   # the worker's first answer after SIGCONT on two busy cores
+    while any(t.name == "ensemble-running-watch" for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(t.name == "ensemble-running-watch" for t in threading.enumerate())
+    client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
