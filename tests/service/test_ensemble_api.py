@@ -194,6 +194,56 @@ def test_cancel_a_running_ensemble(server, finished):
     assert client.get(f"{path}/ensemble.json").status_code == 404
 
 
+def _worker_processes(server):
+    """The dask worker processes of the service's ensemble cluster (psutil.Process)."""
+    import psutil
+
+    service = psutil.Process(server.process.pid)
+    clusters = [p for p in service.children() if "service.cluster" in " ".join(p.cmdline())]
+    assert len(clusters) == 1, [p.cmdline() for p in service.children()]
+    return [p for p in clusters[0].children() if "spawn_main" in " ".join(p.cmdline())]
+
+
+def test_cancel_is_honoured_while_a_cluster_worker_does_not_answer(server, finished):
+    """A dask worker that does not answer (stopped here; on a loaded machine, its event
+    loop held up behind a long kernel) must not hold up the cancel: the job's worker
+    process still stops by itself, before the pool kills it after CANCEL_GRACE_S."""
+    import signal
+
+    client = server.client
+    # 48 h members (some seconds each): still computing when the cancel comes
+    answer = client.post("/v1/forecasts", json=ensemble_scene(members=4, seed=101, duration_hours=48.0))
+    assert answer.status_code == 202, answer.text
+    forecast_id = answer.json()["id"]
+    path = f"/v1/forecasts/{forecast_id}"
+    wait_for(client, path, lambda b: b["status"] == "running" and b["ensemble"]["states"]
+             and any(m["status"] == "running" for m in b["ensemble"]["states"]),
+             timeout_s=120.0)   # the queue, the worker process's start and a first member on two busy cores
+    workers = _worker_processes(server)
+    assert len(workers) == 2, [p.cmdline() for p in workers]
+    stopped = workers[0]
+    stopped.send_signal(signal.SIGSTOP)
+    try:
+        # two of the member loop's one-second polls: by now the job's worker process has
+        # asked the stopped worker which members it runs, and waits for the answer
+        time.sleep(2.0)
+        asked = time.monotonic()
+        assert client.delete(path).status_code == 200
+        # the worker logs before it exits; the pool kills it 10 s (CANCEL_GRACE_S) after the
+        # cancel: look until then and a little after, so that a kill would be in the log
+        lines = []
+        while time.monotonic() - asked < 15.0:
+            lines = [line for line in server.log().splitlines() if forecast_id in line and '"path"' not in line]
+            if any("worker finished" in line for line in lines):
+                break
+            time.sleep(0.2)
+    finally:
+        stopped.send_signal(signal.SIGCONT)
+    assert any("run cancelled" in line for line in lines), lines[-8:]
+    assert not any("did not stop in time" in line for line in lines), lines[-8:]
+    assert client.get(path).json()["status"] == "cancelled"
+
+
 def test_schedules_take_ensemble_scenes(server):
     client = server.client
     body = ensemble_scene(members=50)
