@@ -54,6 +54,10 @@ WORK_DIR = ".ensemble-work"
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "NUMBA_THREADING_LAYER": "workqueue", "OMP_NUM_THREADS": "1",
               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 SCHEDULER_PROTOCOLS = ("tcp://", "tls://", "ucx://", "inproc://")
+#: seconds between two looks at ``cancel`` while the run waits on the cluster: the longest
+#: the member loop waits for a member to complete before it looks again (docs/service.md,
+#: Cancellation)
+POLL_S = 1.0
 
 
 @dataclass
@@ -77,8 +81,10 @@ def resolve_scheduler(scheduler: str | None) -> str | None:
 
 
 @contextmanager
-def ensemble_client(scheduler: str | None, workers: int | None, members: int):
-    """A dask Client on the given scheduler, or on an embedded LocalCluster (closed after)."""
+def ensemble_client(scheduler: str | None, workers: int | None, members: int,
+                    cancel: Callable[[], bool] | None = None):
+    """A dask Client on the given scheduler, or on an embedded LocalCluster (closed after);
+    ``cancel`` is looked at while the scheduler's workers are checked (_unless_cancelled)."""
     from distributed import Client, LocalCluster
 
     address = resolve_scheduler(scheduler)
@@ -88,7 +94,7 @@ def ensemble_client(scheduler: str | None, workers: int | None, members: int):
         except (OSError, TimeoutError) as exc:
             raise UserError(f"dask scheduler {address}: cannot connect ({exc})") from None
         try:
-            _check_workers(client, address)
+            _unless_cancelled(cancel, _check_workers, client, address)
             yield client
         finally:
             client.close()
@@ -171,11 +177,6 @@ def _clean(value):
 def _executing_keys(dask_worker) -> list[str]:
     """Run on every worker by ``Client.run``: the keys of the tasks computing there now."""
     return [str(ts.key) for ts in dask_worker.state.executing]
-
-
-#: seconds between two looks at ``cancel`` while the members run: the longest the member
-#: loop waits for a member to complete before it looks again (docs/service.md, Cancellation)
-POLL_S = 1.0
 
 
 class _RunningWatch(threading.Thread):
@@ -290,6 +291,33 @@ def _stop_if_cancelled(cancel) -> None:
         raise Cancelled("cancelled before the members were submitted")
 
 
+def _unless_cancelled(cancel, call, *args, **kwargs):
+    """``call(*args, **kwargs)``, in a thread of its own while ``cancel`` is looked at every
+    POLL_S: for the calls before the members that wait for every worker's answer (the
+    version check's Client.run, the broadcast scatter), which one worker that does not
+    answer holds up for as long. Cancelled when ``cancel()`` says so first; the call goes
+    on in its daemon thread until it returns or fails (the client is closed after)."""
+    if cancel is None:
+        return call(*args, **kwargs)
+    outcome: dict = {}
+    finished = threading.Event()
+
+    def target() -> None:
+        try:
+            outcome["value"] = call(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+            outcome["error"] = exc
+        finally:
+            finished.set()
+
+    threading.Thread(target=target, name="ensemble-start-call", daemon=True).start()
+    while not finished.wait(POLL_S):
+        _stop_if_cancelled(cancel)
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
 def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers: int | None = None,
                  progress: Callable[[float, str], None] | None = None,
                  cancel: Callable[[], bool] | None = None,
@@ -301,7 +329,9 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     every second, so a member quicker than that may skip it), then "done" (info: wall_s,
     host) or "failed" (info: error);
     cancel(): True stops the run (Cancelled); looked at before connecting to the cluster,
-    after scattering the inputs and at least every second while the members run (_gather)."""
+    at least every second while the run waits on the cluster (the version check of an
+    existing cluster's workers, the scatter, the members: _unless_cancelled, _gather) and
+    after the scatter."""
     from forecast.pipeline import ingest
     from forecast.report.runinfo import software_versions
     from forecast.scene import canonical_json, scene_digest
@@ -326,9 +356,9 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
             perturb_scene(scene, draw)   # refuse out-of-bounds perturbed settings before any member runs
         reference = open_reference(scene, settings)  # and a bad reference file or time
         _stop_if_cancelled(cancel)
-        with ensemble_client(scheduler, workers, settings.members) as client:
+        with ensemble_client(scheduler, workers, settings.members, cancel) as client:
             t = wallclock.perf_counter()
-            shared = client.scatter(inputs, broadcast=True, hash=False)
+            shared = _unless_cancelled(cancel, client.scatter, inputs, broadcast=True, hash=False)
             timings["scatter_s"] = wallclock.perf_counter() - t
             _stop_if_cancelled(cancel)
             token = uuid.uuid4().hex[:8]

@@ -328,3 +328,41 @@ def test_cancel_is_honoured_while_a_worker_does_not_answer(cluster):
         time.sleep(0.1)
     assert not any(t.name == "ensemble-running-watch" for t in threading.enumerate())
     client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
+
+
+def test_cancel_is_honoured_while_a_worker_holds_up_the_start(cluster, monkeypatch, tmp_path):
+    """Before the members too: the version check of an existing cluster's workers (and
+    the broadcast scatter) wait for every worker's answer; a cancel asked meanwhile is
+    honoured within the poll, not when the stopped worker answers again."""
+    from forecast.ensemble import runner
+    from forecast.errors import Cancelled
+
+    local, client = cluster
+    scene, settings = load_ensemble_scene(SCENE, SHORT + ["ensemble.members=2", "ensemble.seed=5"])
+    checking = []
+    real_check = runner._check_workers
+
+    def check_workers(*args, **kwargs):
+        checking.append(time.monotonic())   # the run has reached the workers' check
+        return real_check(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "_check_workers", check_workers)
+    stopped = next(iter(client.run(os.getpid).values()))
+    os.kill(stopped, signal.SIGSTOP)
+    # the worker answers again after 15 s, past the service's grace period, so that a run
+    # that waits for it ends (and fails below) instead of hanging the test
+    resume = threading.Timer(15.0, os.kill, (stopped, signal.SIGCONT))
+    resume.start()
+    try:
+        with pytest.raises(Cancelled):
+            run_ensemble(scene, settings, tmp_path / "held", scheduler=local.scheduler_address,
+                         cancel=lambda: bool(checking) and time.monotonic() - checking[0] > 1.0)
+        took = time.monotonic() - checking[0]
+    finally:
+        resume.cancel()
+        os.kill(stopped, signal.SIGCONT)
+    # asked 1 s into the check: one 1 s poll and room for two loaded cores; the run that
+    # waited for the stopped worker went on to its member loop only after the 15 s
+    assert took < 1.0 + 4.0, took
+    assert not (tmp_path / "held" / "ensemble.json").exists()
+    client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
