@@ -181,9 +181,9 @@ def _executing_keys(dask_worker) -> list[str]:
 
 class _RunningWatch(threading.Thread):
     """Asks every worker, once every ``interval_s``, which member tasks it is executing
-    (the scheduler's ``processing`` also counts tasks merely queued on a worker), and
-    queues each member seen for the first time in ``started`` as (member, worker address)
-    for the member loop to report.
+    (not the scheduler's ``processing``, which also counts tasks merely queued on a
+    worker), and queues each member seen for the first time in ``started`` as (member,
+    worker address) for the member loop to report.
 
     A thread of its own, off the loop that polls ``cancel``: ``Client.run`` takes no
     timeout and waits for every worker's answer, so one worker that does not answer (its
