@@ -289,3 +289,80 @@ def test_existing_cluster_workers_must_run_this_version(cluster, monkeypatch):
     monkeypatch.setattr(runner, "_icedrift_version", lambda: "0.0.0-other")
     with pytest.raises(UserError, match="runs icedrift .*, this client 0.0.0-other"):
         runner._check_workers(client, "tcp://test")
+
+
+def test_cancel_is_honoured_while_a_worker_does_not_answer(cluster):
+    """One worker that does not answer (here stopped with SIGSTOP; in service, its event
+    loop held up behind a long kernel on a loaded machine) holds every ``Client.run`` up for
+    as long: the member loop still sees the cancel within its poll, not when the worker
+    answers again (the service kills a worker process that takes CANCEL_GRACE_S = 10 s)."""
+    from forecast.ensemble.runner import _gather
+    from forecast.errors import Cancelled
+
+    client = cluster[1]
+    pids = client.run(os.getpid)
+    futures = {client.submit(_member_after, 4.0, m, pure=False): m for m in range(2)}
+    stopped = next(iter(pids.values()))
+    os.kill(stopped, signal.SIGSTOP)
+    # the worker answers again after 15 s, past the service's grace period, so that a loop
+    # that waits for it ends (and fails below) instead of hanging the test
+    resume = threading.Timer(15.0, os.kill, (stopped, signal.SIGCONT))
+    resume.start()
+    seen = []
+    try:
+        started = time.monotonic()
+        with pytest.raises(Cancelled):
+            _gather(client, futures, None, lambda: time.monotonic() - started > 2.0,
+                    lambda m, status, info: seen.append((m, status)))
+        took = time.monotonic() - started
+    finally:
+        resume.cancel()
+        os.kill(stopped, signal.SIGCONT)
+    # asked at 2 s: one 1 s poll, the scheduler's answer to the cancel of the members and
+    # room for two loaded cores; the loop that waited for the stopped worker took 15 s
+    assert took < 2.0 + 4.0, took
+    assert (0, "done") not in seen and (1, "done") not in seen   # cancelled before the 4 s members ended
+    # the watch thread, whose call the stopped worker held up, ends once the worker answers
+    deadline = time.monotonic() + 20.0   # the worker's first answer after SIGCONT on two busy cores
+    while any(t.name == "ensemble-running-watch" for t in threading.enumerate()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(t.name == "ensemble-running-watch" for t in threading.enumerate())
+    client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
+
+
+def test_cancel_is_honoured_while_a_worker_holds_up_the_start(cluster, monkeypatch, tmp_path):
+    """Before the members too: the version check of an existing cluster's workers (and
+    the broadcast scatter) wait for every worker's answer; a cancel asked meanwhile is
+    honoured within the poll, not when the stopped worker answers again."""
+    from forecast.ensemble import runner
+    from forecast.errors import Cancelled
+
+    local, client = cluster
+    scene, settings = load_ensemble_scene(SCENE, SHORT + ["ensemble.members=2", "ensemble.seed=5"])
+    checking = []
+    real_check = runner._check_workers
+
+    def check_workers(*args, **kwargs):
+        checking.append(time.monotonic())   # the run has reached the workers' check
+        return real_check(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "_check_workers", check_workers)
+    stopped = next(iter(client.run(os.getpid).values()))
+    os.kill(stopped, signal.SIGSTOP)
+    # the worker answers again after 15 s, past the service's grace period, so that a run
+    # that waits for it ends (and fails below) instead of hanging the test
+    resume = threading.Timer(15.0, os.kill, (stopped, signal.SIGCONT))
+    resume.start()
+    try:
+        with pytest.raises(Cancelled):
+            run_ensemble(scene, settings, tmp_path / "held", scheduler=local.scheduler_address,
+                         cancel=lambda: bool(checking) and time.monotonic() - checking[0] > 1.0)
+        took = time.monotonic() - checking[0]
+    finally:
+        resume.cancel()
+        os.kill(stopped, signal.SIGCONT)
+    # asked 1 s into the check: one 1 s poll and room for two loaded cores; the run that
+    # waited for the stopped worker went on to its member loop only after the 15 s
+    assert took < 1.0 + 4.0, took
+    assert not (tmp_path / "held" / "ensemble.json").exists()
+    client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
