@@ -95,6 +95,7 @@ def ensemble_client(scheduler: str | None, workers: int | None, members: int,
             raise UserError(f"dask scheduler {address}: cannot connect ({exc})") from None
         try:
             _unless_cancelled(cancel, _check_workers, client, address)
+            keep_replicas(client)
             yield client
         finally:
             client.close()
@@ -104,10 +105,27 @@ def ensemble_client(scheduler: str | None, workers: int | None, members: int,
                            silence_logs=40, env=dict(WORKER_ENV))
     client = Client(cluster)
     try:
+        keep_replicas(client)
         yield client
     finally:
         client.close()
         cluster.close()
+
+
+def keep_replicas(client) -> bool:
+    """Stop the scheduler's active memory manager if it runs (True when it was stopped).
+
+    Its default policy (ReduceReplicas, ``distributed.scheduler.active-memory-manager``)
+    drops a scattered key's replicas down to the workers its waiting tasks are on, and
+    to one once they all run on the same worker: the broadcast inputs would then live on
+    one worker only, and that worker's death would lose them, failing the members still
+    to run ("already forgotten") instead of re-running them elsewhere (step 4 of the
+    module docstring). The manager is a scheduler-wide setting, so on a scheduler given
+    by address it is stopped for every client of that scheduler (docs/ensemble.md)."""
+    if client.amm.running():
+        client.amm.stop()
+        return True
+    return False
 
 
 def _icedrift_version() -> str:

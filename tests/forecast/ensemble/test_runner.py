@@ -366,3 +366,21 @@ def test_cancel_is_honoured_while_a_worker_holds_up_the_start(cluster, monkeypat
     assert took < 1.0 + 4.0, took
     assert not (tmp_path / "held" / "ensemble.json").exists()
     client.wait_for_workers(2, timeout=60)   # both workers still there for the tests after
+
+
+def test_scattered_inputs_keep_a_copy_on_every_worker(cluster):
+    """The broadcast inputs stay on both workers while no task waits on them: the
+    scheduler's active memory manager (on by default, every 2 s) would drop the copy on
+    one of them, and a later death of the other would lose the inputs."""
+    from forecast.ensemble.runner import ensemble_client
+
+    local, _ = cluster
+    with ensemble_client(local.scheduler_address, None, 2) as client:
+        assert not client.amm.running()
+        [future] = client.scatter([np.arange(1000.0)], broadcast=True, hash=False)
+        # three of the manager's 2-s intervals (distributed's default
+        # active-memory-manager.interval): without keep_replicas the copy count falls to
+        # 1 within one or two of them (measured 4.5 s at most)
+        time.sleep(6.0)
+        assert len(client.who_has([future])[future.key]) == 2
+        client.cancel([future])
