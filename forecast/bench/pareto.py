@@ -98,10 +98,67 @@ SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
     "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6",
     "mEVP increment rule 1e-6", "mEVP error tol 1e-4", "mEVP error tol 2e-5"))
 
+#: the forecast's mEVP defaults made explicit (the error rule's unset bound is 50 x 1e-6 = 5e-5 m/s)
+BOHAI_MEVP = ('numerics.mevp_stopping="error"', "numerics.mevp_tolerance=1e-6", "numerics.mevp_error_tolerance=5e-5",
+              "numerics.mevp_max_iterations=500", "numerics.mevp_adapt_residual=5e-5")
+
+
+def bohai_sets(dt: float, *extra: str, kernel: str = "gaussian", adaptive: bool = False) -> tuple[str, ...]:
+    """Explicit Bohai numerics (so a row does not follow the scene's own choice): base step
+    ``dt`` s, thermodynamics every max(600 s, dt), the kernel, the mEVP defaults, fixed steps unless ``adaptive``
+    (then the adaptive step of forecast.timestep with its defaults, k <= 10 and k dt <= 3600 s),
+    then ``extra``."""
+    cap = max(1, min(10, int(3600.0 // dt)))     # the default cap, within the 3600 s limit of a step
+    steps = (f"numerics.dt_max_factor={cap}", "numerics.thermo_max_coarsening=1") if adaptive else FIXED_STEPS
+    return (f"numerics.dt_dynamics={dt:g}", f"numerics.dt_thermodynamics={max(600.0, dt):g}",
+            f'numerics.kernel="{kernel}"', "numerics.dt_cfl=0.25", "numerics.dt_deformation_change=0.001",
+            *steps, *BOHAI_MEVP, *extra)
+
+
+#: the Bohai storm's reference, appended to REFERENCE_SETS (docs/bench/bohai-pareto.md): 54,701
+#: particles make the seed's reference (dt 10 s, 5,000 increment-rule iterations) cost hours per
+#: model hour, and at 1 km the increment rule stalls near 3e-7 m/s on a coastal cluster
+#: (docs/bench/mevp-active-set.md), so the tight tolerance is the error rule's: dt 30 s fixed,
+#: error bound 1e-5 m/s (a fifth of the default's; docs/bench/mevp-relaxation.md: about a fifth of
+#: the default's velocity error), up to 2,000 iterations, thermodynamics every 600 s
+BOHAI_REFERENCE = ("numerics.dt_dynamics=30", "numerics.dt_thermodynamics=600", 'numerics.mevp_stopping="error"',
+                   "numerics.mevp_tolerance=1e-6", "numerics.mevp_error_tolerance=1e-5",
+                   "numerics.mevp_max_iterations=2000", 'numerics.kernel="gaussian"')
+#: every Bohai run (reference and variants) writes hourly products: the scene's 3-h interval
+#: leaves a short window only its two ends
+BOHAI_COMMON = ("output.interval_hours=1",)
+
+#: the Bohai storm's sweep (docs/bench/bohai-pareto.md); "default" is the scene as shipped
+BOHAI_VARIANTS = (
+    Variant("default", ()),
+    Variant("dt 60 s adaptive (previous numerics)", bohai_sets(60.0, adaptive=True)),
+    Variant("adaptive 60 s, CFL 0.5, no deformation bound",
+            bohai_sets(60.0, "numerics.dt_cfl=0.5", "numerics.dt_deformation_change=1", adaptive=True)),
+    Variant("fixed dt 120 s", bohai_sets(120.0)),
+    Variant("fixed dt 300 s", bohai_sets(300.0)),
+    Variant("fixed dt 900 s", bohai_sets(900.0)),
+    Variant("dt 120 s, mEVP error 1e-4", bohai_sets(120.0, "numerics.mevp_error_tolerance=1e-4")),
+    Variant("dt 120 s, mEVP 100 it", bohai_sets(120.0, "numerics.mevp_max_iterations=100",
+                                                 "numerics.mevp_adapt_residual=0")),
+    Variant("dt 120 s, mEVP error 2e-4", bohai_sets(120.0, "numerics.mevp_error_tolerance=2e-4")),
+    Variant("Wendland, dt 120 s", bohai_sets(120.0, kernel="wendland")),
+    Variant("Wendland, dt 120 s, mEVP error 2e-4",
+            bohai_sets(120.0, "numerics.mevp_error_tolerance=2e-4", kernel="wendland")),
+    Variant("Wendland, dt 900 s", bohai_sets(900.0, kernel="wendland")),
+    Variant("dt 60 s, mEVP error 1e-5", bohai_sets(60.0, "numerics.mevp_error_tolerance=1e-5",
+                                                    "numerics.mevp_max_iterations=2000")),
+    Variant("free drift, dt 60 s adaptive", bohai_sets(60.0, "physics.rheology=free-drift", adaptive=True)),
+)
+#: ``icedrift bench pareto-bohai --quick``: a quarter hour of the storm
+BOHAI_QUICK_VARIANTS = tuple(v for v in BOHAI_VARIANTS if v.name in (
+    "default", "dt 60 s adaptive (previous numerics)", "fixed dt 300 s", "free drift, dt 60 s adaptive"))
+
 SCENES = {
     "seed": (ROOT / "samples" / "liaodong_1999" / "scene.toml", ()),
-    "bohai": (ROOT / "samples" / "bohai_storm" / "scene.toml", ()),
+    "bohai": (ROOT / "samples" / "bohai_storm" / "scene.toml", BOHAI_REFERENCE),
 }
+#: overrides every run of a scene gets, the reference's included
+SCENE_COMMON = {"seed": (), "bohai": BOHAI_COMMON}
 
 
 def run_variant(scene_path: Path, sets: tuple[str, ...], hours: float, out_dir: Path) -> dict:
@@ -238,19 +295,22 @@ def plot(scene_name: str, rows: list[dict], front: list[str], reference_cost: fl
 
 
 def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure: bool = True) -> dict:
+    if name not in SCENES:
+        raise ValueError(f"unknown pareto scene {name!r}: choose one of {', '.join(SCENES)} or mehlmann")
     scene_path, reference_extra = SCENES[name]
+    common = SCENE_COMMON.get(name, ())
     with tempfile.TemporaryDirectory(prefix=f"icedrift-pareto-{name}-") as tmp:
-        reference = run_variant(scene_path, REFERENCE_SETS + reference_extra, hours, Path(tmp) / "reference")
+        reference = run_variant(scene_path, REFERENCE_SETS + reference_extra + common, hours, Path(tmp) / "reference")
         rows = []
         for variant in variants:
-            run = run_variant(scene_path, variant.sets, hours, Path(tmp) / f"v{len(rows)}")
+            run = run_variant(scene_path, common + variant.sets, hours, Path(tmp) / f"v{len(rows)}")
             row = {"name": variant.name, "sets": list(variant.sets), "cost_s": run["cost_s"], **errors(run, reference)}
             rows.append(row)
     front = pareto_front(rows)
     default = next(r for r in rows if r["name"] == "default")
     out = {
         "hours": hours, "load_average": os.getloadavg(),
-        "reference_sets": list(REFERENCE_SETS + reference_extra), "reference_cost_s": reference["cost_s"],
+        "reference_sets": list(REFERENCE_SETS + reference_extra + common), "reference_cost_s": reference["cost_s"],
         "front": front, "default_on_front": "default" in front,
         "default_max_relative_error": default["max_relative"],
         "default_cost_share": default["cost_s"] / reference["cost_s"],
@@ -277,6 +337,14 @@ def pareto_benchmark(quick: bool) -> dict:
          FIGURES / "pareto_seed_96h.png")
     return {"seed_96h": seed_96h, "seed": scene_pareto("seed", 6.0, SEED_VARIANTS),
             "mehlmann": mehlmann_pareto(32000.0, 12.0)}
+
+
+@benchmark("pareto-bohai")
+def bohai_benchmark(quick: bool) -> dict:
+    """The Bohai storm's sweep over its first hour (quick: the first quarter hour, four rows)."""
+    if quick:
+        return {"bohai": scene_pareto("bohai", 0.25, BOHAI_QUICK_VARIANTS, figure=False)}
+    return {"bohai": scene_pareto("bohai", 1.0, BOHAI_VARIANTS)}
 
 
 MEHLMANN_REFERENCE = {"dt": 300.0, "tolerance": 1e-9, "max_iterations": 3000, "gradient_correction": True}
@@ -407,18 +475,32 @@ def table_markdown(result: dict) -> str:
     return head + "\n".join(lines) + "\n"
 
 
+def scene_variants(which: str, hours: float) -> tuple[Variant, ...]:
+    """The variants ``python -m forecast.bench.pareto WHICH HOURS`` sweeps."""
+    if which == "bohai":
+        return BOHAI_VARIANTS
+    if which == "seed":
+        return SEED_96H_VARIANTS if hours >= 96.0 else SEED_VARIANTS
+    raise ValueError(f"unknown pareto scene {which!r}: choose one of {', '.join(SCENES)} or mehlmann")
+
+
+def main(argv: list[str]) -> dict:
+    which = argv[0] if argv else "seed"
+    hours = float(argv[1]) if len(argv) > 1 else 24.0
+    if which == "mehlmann":
+        return mehlmann_pareto(float(argv[2]) if len(argv) > 2 else 16000.0, hours)
+    variants = scene_variants(which, hours)
+    if which == "seed" and hours >= 96.0:
+        res = scene_pareto(which, hours, variants, figure=False)
+        plot(f"{which}, {hours:g} h", res["rows"], res["front"], res["reference_cost_s"],
+             FIGURES / f"pareto_{which}_{hours:g}h.png")
+        return res
+    return scene_pareto(which, hours, variants)
+
+
 if __name__ == "__main__":
     import sys
 
-    which = sys.argv[1] if len(sys.argv) > 1 else "seed"
-    hours = float(sys.argv[2]) if len(sys.argv) > 2 else 24.0
-    if which == "mehlmann":
-        res = mehlmann_pareto(float(sys.argv[3]) if len(sys.argv) > 3 else 16000.0, hours)
-    elif hours >= 96.0:
-        res = scene_pareto(which, hours, SEED_96H_VARIANTS, figure=False)
-        plot(f"{which}, {hours:g} h", res["rows"], res["front"], res["reference_cost_s"],
-             FIGURES / f"pareto_{which}_{hours:g}h.png")
-    else:
-        res = scene_pareto(which, hours, SEED_VARIANTS)
+    res = main(sys.argv[1:])
     print(json.dumps(res, default=str))
     print(table_markdown(res))
