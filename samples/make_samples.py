@@ -316,6 +316,8 @@ def liaodong_1999(out: Path) -> dict:
 
 # ------------------------------------------------------------- Bohai cold surge
 STORM_START = np.datetime64("2010-01-21T00:00:00", "s")
+#: the atmosphere and ocean files end at + 102 h (exclusive bound of np.arange): a 96-h run fits
+STORM_FORCING_END = np.datetime64("2010-01-25T06:00:01")
 STORM_BBOX = (117.5, 37.0, 122.5, 41.0)
 
 
@@ -360,8 +362,9 @@ def storm_ice(out: Path) -> dict:
 
 
 def storm_atmosphere(out: Path) -> dict:
-    """atmosphere.nc in the ERA5 legacy (int16 packed) layout: a 72-h northerly cold surge."""
-    times = np.arange(np.datetime64("2010-01-20T18:00:00"), np.datetime64("2010-01-24T06:00:01"), HOUR)
+    """atmosphere.nc in the ERA5 legacy (int16 packed) layout: a 72-h northerly cold surge, then
+    light winds to 102 h (a 96-h forecast from the scene's start fits, with 6 h to spare each side)."""
+    times = np.arange(np.datetime64("2010-01-20T18:00:00"), STORM_FORCING_END, HOUR)
     lat = np.arange(42.0, 36.0 - 1e-9, -0.25)
     lon = np.arange(116.5, 123.5 + 1e-9, 0.25)
     lon2d, lat2d = np.meshgrid(lon, lat)
@@ -387,7 +390,7 @@ def storm_atmosphere(out: Path) -> dict:
     fields = {"u10": u, "v10": v, "t2m": air_c + 273.15, "d2m": air_c - 5.0 + 273.15, "tcc": cloud,
               "ssrd": ssrd, "strd": strd}
     layouts.write_era5_legacy(out / "atmosphere.nc", times, lat, lon, fields, {
-        "title": "Bohai cold surge, 2010-01-21 00Z + 72 h (synthetic)",
+        "title": "Bohai cold surge, 2010-01-21 00Z + 72 h, light winds to + 102 h (synthetic)",
         "source": SYNTHETIC,
         "history": "ERA5 legacy netCDF layout (int16 packed, hours since 1900)",
         "comment": ("Northerly cold surge: 6 m/s NW rising to 16 m/s N in 18 h, easing to 7 m/s by 72 h "
@@ -431,7 +434,7 @@ def storm_tides(out: Path) -> dict:
 
 def storm_ocean(out: Path) -> dict:
     """ocean.nc (CMEMS currents layout): a weak wind-driven southward residual, 6-hourly."""
-    times = np.arange(np.datetime64("2010-01-20T18:00:00"), np.datetime64("2010-01-24T06:00:01"), 6 * HOUR)
+    times = np.arange(np.datetime64("2010-01-20T18:00:00"), STORM_FORCING_END, 6 * HOUR)
     step = 1.0 / 12.0
     lon = np.arange(117.0, 123.0 + 1e-9, step)
     lat = np.arange(36.5, 41.5 + 1e-9, step)
