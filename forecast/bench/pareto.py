@@ -141,6 +141,7 @@ BOHAI_VARIANTS = (
     Variant("dt 120 s, mEVP 100 it", bohai_sets(120.0, "numerics.mevp_max_iterations=100",
                                                  "numerics.mevp_adapt_residual=0")),
     Variant("dt 120 s, mEVP error 2e-4", bohai_sets(120.0, "numerics.mevp_error_tolerance=2e-4")),
+    Variant("dt 200 s, mEVP error 2e-4", bohai_sets(200.0, "numerics.mevp_error_tolerance=2e-4")),
     Variant("Wendland, dt 120 s", bohai_sets(120.0, kernel="wendland")),
     Variant("Wendland, dt 120 s, mEVP error 2e-4",
             bohai_sets(120.0, "numerics.mevp_error_tolerance=2e-4", kernel="wendland")),
