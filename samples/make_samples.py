@@ -477,8 +477,13 @@ rheology = "viscous-plastic"
 thermodynamics = true
 
 [numerics]
-dt_dynamics = 60.0
-dt_thermodynamics = 600.0
+# chosen in docs/bench/bohai-pareto.md: fixed 180 s steps (the ice's 1 m/s storm and tidal drift
+# holds the adaptive step at 60 s by its CFL bound), column steps every 900 s (a multiple of 180 s
+# that keeps 0.1 h and 0.25 h runs whole) and the mEVP error bound at 2e-4 m/s
+dt_dynamics = 180.0
+dt_thermodynamics = 900.0
+dt_max_factor = 1
+mevp_error_tolerance = 2e-4
 
 [output]
 interval_hours = 3
