@@ -97,9 +97,12 @@ def write_era5_cds(path, times: np.ndarray, lat: np.ndarray, lon: np.ndarray, fi
 
 
 def _pack(values: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """ERA5 legacy packing: add_offset mid-range, scale over 2**16 - 2 steps."""
+    """ERA5 legacy packing: add_offset mid-range, scale over 2**16 - 4 steps, so that the
+    packed values span -32766 .. 32766 and the minimum never packs to the fill value
+    -32767 (over 2**16 - 2 steps it did: every zero of the night-time shortwave read
+    back as missing)."""
     vmin, vmax = float(np.nanmin(values)), float(np.nanmax(values))
-    scale = (vmax - vmin) / (2**16 - 2) if vmax > vmin else 1.0
+    scale = (vmax - vmin) / (2**16 - 4) if vmax > vmin else 1.0
     offset = 0.5 * (vmax + vmin)
     packed = np.round((values - offset) / scale)
     packed = np.where(np.isfinite(packed), packed, -32767).astype(np.int16)

@@ -140,3 +140,14 @@ def test_seed_m2_currents_are_near_rectilinear_along_the_bay_axis():
     assert speed.min() / speed.max() == pytest.approx(0.10, abs=0.005)
     # 121.8E: 0.36 + 0.34 * 0.8 = 0.632 m/s
     assert speed.max() == pytest.approx(0.632, rel=0.01)
+
+
+def test_bohai_atmosphere_reads_back_complete_for_a_96_hour_run():
+    with netCDF4.Dataset(SAMPLES / "bohai_storm" / "atmosphere.nc") as ds:
+        hours = ds["time"][:].astype(np.int64)          # hours since 1900-01-01
+        start = (np.datetime64("2010-01-21T00", "h") - np.datetime64("1900-01-01T00", "h")).astype(np.int64)
+        assert hours.min() <= start - 6 and hours.max() >= start + 96 + 6
+        for name in ("u10", "v10", "t2m", "d2m", "tcc", "ssrd", "strd"):
+            # no packed value is the fill value: the night-time zeros of ssrd (the field's minimum)
+            # once packed to -32767 and read back as missing, stopping every run at +11 h
+            assert np.ma.count_masked(ds[name][:]) == 0, name
