@@ -355,9 +355,21 @@ class DynamicsModel:
         else:
             dw_x = dw_y = mdw_x = mdw_y = np.zeros(0)
             corr = np.zeros((n, 4))
+        work = self._workspace(n, x_all, y_all, m_all, density_all, l_all, floe, concentration, strength,
+                               offsets, neighbours, dw_x, dw_y, mdw_x, mdw_y, corr, parent, reflection)
+        self._cache = {"index": idx, "x": x.copy(), "y": y.copy(), "mass": mass.copy(),
+                       "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
+                       "l_lists": sl.copy(), "l_min": l_min}
+        return work
+
+    def _workspace(self, n, x_all, y_all, m_all, density_all, l_all, floe, concentration, strength,
+                   offsets, neighbours, dw_x, dw_y, mdw_x, mdw_y, corr, parent, reflection) -> Workspace:
+        """A step's workspace over n real particles followed by their ghosts (the ``*_all``
+        arrays), velocities, stresses and forcing zeroed, for both rebuild paths."""
+        p = self.params
         n_all = x_all.shape[0]
         zeros = np.zeros(n)
-        work = Workspace(
+        return Workspace(
             n_real=n, x=x_all, y=y_all, u=np.zeros(n_all), v=np.zeros(n_all),
             u_old=zeros.copy(), v_old=zeros.copy(), mass=m_all, mass_density=density_all,
             smoothing_length=l_all, floe_thickness=floe, concentration=concentration, strength=strength,
@@ -368,10 +380,6 @@ class DynamicsModel:
             ghost_parent=parent, ghost_reflection=reflection,
             water_coefficient=p.water_density * p.water_drag / p.ice_density,
             cos_turn=self._cos_turn, sin_turn=self._sin_turn)
-        self._cache = {"index": idx, "x": x.copy(), "y": y.copy(), "mass": mass.copy(),
-                       "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
-                       "l_lists": sl.copy(), "l_min": l_min}
-        return work
 
     def _small_raster(self, state: ParticleState):
         """The coast raster arguments (``_NO_RASTER`` without coast) where the fused
@@ -410,19 +418,8 @@ class DynamicsModel:
         # numpy's exp, as in the general path (numba's is not numpy's to the bit)
         strength = p.ice_strength * mean_thickness * np.exp(
             -p.strength_concentration_exponent * (1.0 - concentration))
-        n_all = x_all.shape[0]
-        zeros = np.zeros(n)
-        work = Workspace(
-            n_real=n, x=x_all, y=y_all, u=np.zeros(n_all), v=np.zeros(n_all),
-            u_old=zeros.copy(), v_old=zeros.copy(), mass=m_all, mass_density=density_all,
-            smoothing_length=l_all, floe_thickness=floe, concentration=concentration, strength=strength,
-            s11=np.zeros(n_all), s22=np.zeros(n_all), s12=np.zeros(n_all),
-            offsets=offsets, neighbours=neighbours, dw_x=dw_x, dw_y=dw_y, mdw_x=mdw_x, mdw_y=mdw_y, correction=corr,
-            corrected=self.gradient_correction, bx=zeros.copy(), by=zeros.copy(),
-            u_water=zeros.copy(), v_water=zeros.copy(), coriolis=zeros.copy(),
-            ghost_parent=parent, ghost_reflection=reflection,
-            water_coefficient=p.water_density * p.water_drag / p.ice_density,
-            cos_turn=self._cos_turn, sin_turn=self._sin_turn)
+        work = self._workspace(n, x_all, y_all, m_all, density_all, l_all, floe, concentration, strength,
+                               offsets, neighbours, dw_x, dw_y, mdw_x, mdw_y, corr, parent, reflection)
         x = x_all[:n].copy()
         y = y_all[:n].copy()
         self._cache = {"index": idx, "x": x, "y": y, "mass": m_all[:n].copy(),
