@@ -549,16 +549,9 @@ class DynamicsModel:
         sin(lat), and the current at the end of the step U_w + (dt/2) dU_w/dt. The six
         forcing arrays are gathered and checked in one compiled pass."""
         p = self.params
-        n = state.n
-        arrays = []
-        for name in FORCING_FIELDS:
-            arr = getattr(forcing, name)
-            if arr is None or np.shape(arr) != (n,):
-                raise StateError(f"DynamicsForcing.{name} must have shape ({n},), got "
-                                 f"{None if arr is None else np.shape(arr)}")
-            arrays.append(np.ascontiguousarray(arr, np.float64))
+        arrays = self._forcing_arrays(state, forcing)
         gathered = np.empty((len(FORCING_FIELDS), idx.size))   # gathered once, checked, then used
-        bad = gather_finite(idx, tuple(arrays), gathered)
+        bad = gather_finite(idx, arrays, gathered)
         if bad >= 0:
             raise StateError(f"DynamicsForcing.{FORCING_FIELDS[bad]} has non-finite values at alive particles")
         u_air, v_air, u_water, v_water, dudt, dvdt = gathered
@@ -623,6 +616,8 @@ class DynamicsModel:
         return diag
 
     def _forcing_arrays(self, state, forcing: DynamicsForcing) -> tuple:
+        """The six forcing arrays (FORCING_FIELDS) as contiguous float64, each checked to
+        have the state's shape (n,)."""
         n = state.n
         arrays = []
         for name in FORCING_FIELDS:
