@@ -671,7 +671,13 @@ class DynamicsModel:
         if not finite:
             raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
                                 f"{self.rheology.name!r}; reduce dt or use method 'mevp'")
-        diag.neighbour_count = float(work.neighbours.shape[0] / n)
+        self._end_substep(state, diag, work, idx, leaving)
+
+    def _end_substep(self, state, diag: StepDiagnostics, work, idx, leaving) -> None:
+        """After a substep's positions are in the state: retire the particles ``idx[leaving]``
+        (past the open boundary), rebuild the workspace at the new positions and update
+        the smoothing lengths from its density (seed eq. 10)."""
+        diag.neighbour_count = float(work.neighbours.shape[0] / work.n_real)
         if leaving.any():
             gone = idx[leaving]
             state.alive[gone] = False
@@ -732,13 +738,4 @@ class DynamicsModel:
             state.s11[idx] = work.s11[:n]
             state.s22[idx] = work.s22[:n]
             state.s12[idx] = work.s12[:n]
-        diag.neighbour_count = float(work.neighbours.shape[0] / n)
-        leaving = self.boundaries.outside_open_boundary(x, y)
-        if leaving.any():
-            gone = idx[leaving]
-            state.alive[gone] = False
-            diag.retired_count += int(gone.size)
-            diag.retired_mass += float(state.mass[gone].sum())
-        new_work = self._prepare(state)
-        new_idx = self._cache["index"]
-        self._update_smoothing_length(state, new_idx, new_work.mass_density[:new_work.n_real])
+        self._end_substep(state, diag, work, idx, self.boundaries.outside_open_boundary(x, y))
