@@ -252,9 +252,18 @@ def _publish(work: Path, out_dir: Path, names: list[str]) -> dict[str, Path]:
 
 
 def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], None] | None = None,
-                 cancel: Callable[[], bool] | None = None, resume: bool = True) -> RunResult:
-    """Run ``scene`` into ``out_dir`` (see the module docstring)."""
+                 cancel: Callable[[], bool] | None = None, resume: bool = True,
+                 on_stage: Callable[[str], None] | None = None) -> RunResult:
+    """Run ``scene`` into ``out_dir`` (see the module docstring).
+
+    on_stage: called with "ingest", "seed", "simulate" and "products" as each stage
+    begins (``icedrift run`` uses it to keep what the run has loaded so far out of the
+    garbage collector's work, forecast.runcli)."""
     from forecast.report import make_products
+
+    def begin(stage: str) -> None:
+        if on_stage is not None:
+            on_stage(stage)
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -266,12 +275,14 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
     simulation = None
     try:
         meter.report(0.0, "ingest", force=True)
+        begin("ingest")
         t = wallclock.perf_counter()
         digest = scene_digest(scene)
         inputs = ingest(scene)
         timings["ingest_s"] = wallclock.perf_counter() - t
         meter.check_cancel("ingest")
         meter.report(STAGES[0] * 0.6, "seed", force=True)
+        begin("seed")
         t = wallclock.perf_counter()
         state, seeding = seed(scene, inputs)
         model = build_model(scene, inputs, state)
@@ -295,11 +306,13 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
             hours = iteration * simulation.dt / 3600.0
             meter.report(STAGES[0] + STAGES[1] * iteration / total, f"simulate {hours:.1f} h")
 
+        begin("simulate")
         t = wallclock.perf_counter()
         simulation.run(on_step, cancel, fresh=checkpoint is None)
         simulation.close()
         timings["simulate_s"] = wallclock.perf_counter() - t
         meter.report(STAGES[0] + STAGES[1], "products", force=True)
+        begin("products")
         t = wallclock.perf_counter()
         summary, warnings = make_products(scene, inputs, model, simulation, fields, seeding, work, digest,
                                           timings, started, resumed)

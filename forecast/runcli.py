@@ -5,6 +5,7 @@ the file, variable or key) and anything else to 1.
 """
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 
 from rich.console import Console
@@ -45,8 +46,29 @@ def _number(value, unit: str) -> str:
     return "-" if value is None else f"{value:.3g} {unit}".strip()
 
 
-def run_cli(scene_path: Path, out_dir: Path | None, sets: list[str], console: Console, show_progress: bool) -> int:
-    """Run one forecast; returns the exit code (0). Bad input raises UserError."""
+def _freeze_loaded(stage: str) -> None:
+    """Move every object alive at the start of a stage into the garbage collector's
+    permanent generation.
+
+    The modules, compiled kernels and inputs loaded so far (numba, xarray, pandas,
+    matplotlib) live until the process exits, yet each full collection walks all of
+    them again: in the seed case four full collections took 0.24 s (gc.callbacks),
+    during the imports, ingest, the solver's set-up and the figures. Frozen objects are
+    not collected; anything of them that becomes garbage stays until the process
+    exits, so this is only for a process that runs one forecast (``icedrift run``)."""
+    gc.freeze()
+
+
+def run_cli(scene_path: Path, out_dir: Path | None, sets: list[str], console: Console, show_progress: bool,
+            one_shot: bool = False) -> int:
+    """Run one forecast; returns the exit code (0). Bad input raises UserError.
+
+    one_shot: the process ends after this run (the console script), so what each stage
+    has loaded is frozen out of the garbage collector's work (:func:`_freeze_loaded`)."""
+    on_stage = None
+    if one_shot:
+        _freeze_loaded("start")         # the command line, numba and the pipeline's modules
+        on_stage = _freeze_loaded
     scene = load_scene(Path(scene_path), list(sets))
     target = Path(out_dir) if out_dir is not None else default_out_dir(scene)
     if show_progress:
@@ -57,9 +79,9 @@ def run_cli(scene_path: Path, out_dir: Path | None, sets: list[str], console: Co
             def progress(fraction: float, message: str) -> None:
                 bar.update(task, completed=fraction, description=f"{scene.name}: {message}")
 
-            result = run_forecast(scene, target, progress=progress)
+            result = run_forecast(scene, target, progress=progress, on_stage=on_stage)
     else:
-        result = run_forecast(scene, target)
+        result = run_forecast(scene, target, on_stage=on_stage)
     console.print(summary_table(result))
     for warning in result.warnings:
         console.print(f"warning: {warning}", markup=False, highlight=False)

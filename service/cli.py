@@ -16,6 +16,8 @@ from rich.table import Table
 
 from forecast.errors import UserError
 
+_ONE_SHOT = False  # set by main() for ``icedrift run`` in the console script's own process
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Sea-ice drift forecasts.")
 err = Console(stderr=True)
 out = Console()
@@ -44,7 +46,7 @@ def run(
     from forecast.runcli import run_cli
 
     try:
-        code = run_cli(scene, out_dir, sets or [], out, show_progress=not quiet)
+        code = run_cli(scene, out_dir, sets or [], out, show_progress=not quiet, one_shot=_ONE_SHOT)
     except (typer.Exit, KeyboardInterrupt):
         raise
     except BaseException as exc:  # noqa: BLE001 - every failure maps to an exit code
@@ -168,9 +170,11 @@ def _exit_without_final_collection() -> None:
 
 
 def main() -> None:
+    global _ONE_SHOT
     single = sys.argv[1:2] == ["run"]
     if single:
         _single_forecast_without_dask()
+        _ONE_SHOT = True
     try:
         app()
     except SystemExit:
