@@ -52,7 +52,7 @@ def _freeze_loaded(stage: str) -> None:
 
     The modules, compiled kernels and inputs loaded so far (numba, xarray, pandas,
     matplotlib) live until the process exits, yet each full collection walks all of
-    them again: in the seed case four full collections took 0.24 s (gc.callbacks),
+    them again: in the seed case four full collections took 0.19-0.24 s (gc.callbacks),
     during the imports, ingest, the solver's set-up and the figures. Frozen objects are
     not collected; anything of them that becomes garbage stays until the process
     exits, so this is only for a process that runs one forecast (``icedrift run``)."""
