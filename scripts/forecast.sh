@@ -5,4 +5,8 @@ cd "$(dirname "$0")/.."
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e .
+# An editable install leaves the product's own modules uncompiled; compile them once, as a
+# regular install does, so that no run pays for it (PYTHONDONTWRITEBYTECODE would otherwise
+# make every run recompile about 90 modules, 0.2-0.4 s; docs/bench/seed-end-to-end.md).
+.venv/bin/python -m compileall -q solver forecast service
 exec .venv/bin/icedrift run samples/liaodong_1999/scene.toml --out runs/liaodong-1999 "$@"
