@@ -58,6 +58,11 @@ SCHEDULER_PROTOCOLS = ("tcp://", "tls://", "ucx://", "inproc://")
 #: the member loop waits for a member to complete before it looks again (docs/service.md,
 #: Cancellation)
 POLL_S = 1.0
+#: seconds between two "which members are executing" questions to the workers
+#: (_RunningWatch), and the longest a member seen executing waits in its queue before the
+#: member loop reports it "running": short against a member's run time (seconds), so the
+#: job store shows members computing, not only queued and done
+RUNNING_POLL_S = 0.25
 
 
 @dataclass
@@ -265,17 +270,21 @@ def _gather(client, futures: dict, progress, cancel, on_member, poll_s: float = 
 
     watch = None
     if on_member is not None:
-        watch = _RunningWatch(client, {future.key: member for future, member in futures.items()}, poll_s)
+        watch = _RunningWatch(client, {future.key: member for future, member in futures.items()},
+                              min(poll_s, RUNNING_POLL_S))
         watch.start()
+    wait_s = poll_s if watch is None else min(poll_s, RUNNING_POLL_S)
     try:
         while pending:
             honour_cancel()
             if watch is not None:
                 watch.report(finished, on_member)
             try:
-                done, pending = wait(pending, timeout=poll_s, return_when="FIRST_COMPLETED")
+                done, pending = wait(pending, timeout=wait_s, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 continue
+            if watch is not None:     # members seen executing before they completed: "running" first
+                watch.report(finished, on_member)
             for future in done:
                 honour_cancel()
                 member = futures[future]
