@@ -343,19 +343,11 @@ def rebuild_small(alive, x, y, smoothing_length, mass, floe_thickness, state_den
     concentration, dw_x, dw_y, mdw_x, mdw_y, correction, l_min)."""
     index = np.flatnonzero(alive)
     n = index.shape[0]
-    if n:
-        sl_alive = np.empty(n)
-        xa = np.empty(n)
-        ya = np.empty(n)
-        for p in range(n):
-            k = index[p]
-            sl_alive[p] = smoothing_length[k]
-            xa[p] = x[k]
-            ya[p] = y[k]
-        lcell = search_cell_length(sl_alive)
-        order = _neighbours.cell_sort(xa, ya, support * lcell)[0]
-        index = index[order]
     gx, gy, sl, gm = gather_alive(index, x, y, smoothing_length, mass)
+    if n:   # then into cell order
+        order = _neighbours.cell_sort(gx, gy, support * search_cell_length(sl))[0]
+        index = index[order]
+        gx, gy, sl, gm = gx[order], gy[order], sl[order], gm[order]
     if has_coast:
         parent, ghost_x, ghost_y, reflection = _coast_ghosts(gx, gy, support * sl, x0, y0, dx, dy, signed,
                                                              grad_x, grad_y)
