@@ -280,6 +280,138 @@ def build_neighbours(x, y, smoothing_length, n_query, kind):
     return offsets, neighbours
 
 
+@njit(cache=True, parallel=True)
+def _scan_padded(x, y, l, n_query, kind, xs, ys, ls, order, cell_start, xmin, ymin, size, ncx, ncy, cap, rows):
+    """``_count`` and ``_fill`` in one pass: the lists of the first n_query points, in the
+    order ``_fill`` writes them, into fixed rows of ``cap`` slots (``rows[k * cap + c]``);
+    returns every query's full count (a row holding more than ``cap`` is only counted
+    past its cap). The candidates are read from cell-ordered copies (xs, ys, ls =
+    x, y, l at ``order``), so the scan streams memory; the arithmetic is ``_count``'s."""
+    counts = np.zeros(n_query, np.int64)
+    inv = 1.0 / size
+    for k in prange(n_query):
+        xk = x[k]
+        yk = y[k]
+        lk = l[k]
+        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
+        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
+        c = 0
+        base = k * cap
+        for jy in range(y_lo, y_hi + 1):
+            # cells x_lo..x_hi of a row are consecutive in the sort: one run of candidates
+            for s in range(cell_start[jy * ncx + x_lo], cell_start[jy * ncx + x_hi + 1]):
+                j = order[s]
+                if j == k:
+                    continue
+                dx = xk - xs[s]
+                dy = yk - ys[s]
+                radius = support_radius(0.5 * (lk + ls[s]), kind)
+                # written whether or not a neighbour (no branch on the distance): a slot
+                # past the count is overwritten by the next neighbour or never read
+                if c < cap:
+                    rows[base + c] = j
+                c += dx * dx + dy * dy < radius * radius
+        counts[k] = c
+    return counts
+
+
+@njit(cache=True, parallel=True)
+def _compact_rows(n_query, cap, rows, counts, offsets, neighbours):
+    """Copy the rows of ``_scan_padded`` that fit their cap into the CSR array."""
+    for k in prange(n_query):
+        c = counts[k]
+        if c <= cap:
+            base = k * cap
+            p = offsets[k]
+            for i in range(c):
+                neighbours[p + i] = rows[base + i]
+
+
+@njit(cache=True, parallel=True)
+def _fill_rows(x, y, l, kind, order, cell_start, xmin, ymin, size, ncx, ncy, offsets, neighbours, which):
+    """``_fill`` for the queries ``which`` only (rows that overflowed their cap)."""
+    inv = 1.0 / size
+    for i in prange(which.shape[0]):
+        k = which[i]
+        xk = x[k]
+        yk = y[k]
+        lk = l[k]
+        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
+        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
+        p = offsets[k]
+        for jy in range(y_lo, y_hi + 1):
+            for jx in range(x_lo, x_hi + 1):
+                cell = jy * ncx + jx
+                for s in range(cell_start[cell], cell_start[cell + 1]):
+                    j = order[s]
+                    if j == k:
+                        continue
+                    dx = xk - x[j]
+                    dy = yk - y[j]
+                    radius = support_radius(0.5 * (lk + l[j]), kind)
+                    if dx * dx + dy * dy < radius * radius:
+                        neighbours[p] = j
+                        p += 1
+
+
+ROW_CAP = 64   # slots per query of the one-pass search (Bohai 1 km: 27 neighbours on average, 99.9 % <= 71)
+
+
+@njit(cache=True)
+def build_neighbours_one_pass(x, y, smoothing_length, n_query, kind, rows, out):
+    """``build_neighbours`` with the same lists to the bit, in fewer passes, for the
+    parallel kernels of large sets: where one cell grid serves (l varies by less than
+    LARGE_FACTOR over its median) and ``rows`` has ROW_CAP int32 slots per query, the
+    distances are computed once (``_scan_padded``) instead of twice (count, then fill),
+    on cell-ordered copies of the coordinates, and a query with more than ROW_CAP
+    neighbours is filled again by the scan of ``_fill``. Elsewhere (or with a shorter
+    ``rows``), ``build_neighbours``. The lists are written into ``out`` (int32) when it
+    is long enough, else into a new array 10 % longer than needed (buffers the caller
+    keeps from step to step: fresh arrays of the pair count cost their page faults).
+    Returns (offsets, buffer, n_pairs): the lists are buffer[:n_pairs]."""
+    n = x.shape[0]
+    if n == 0 or n_query == 0:
+        return np.zeros(n_query + 1, np.int64), out, 0
+    lmax = 0.0
+    for i in range(n):
+        if smoothing_length[i] > lmax:
+            lmax = smoothing_length[i]
+    if lmax > split_length(smoothing_length) or rows.shape[0] < n_query * ROW_CAP:
+        offsets, neighbours = build_neighbours(x, y, smoothing_length, n_query, kind)
+        return offsets, neighbours, neighbours.shape[0]
+    cell = support_radius(lmax, kind)
+    order, cell_start, xmin, ymin, size, ncx, ncy = cell_sort(x, y, cell)
+    xs = np.empty(n)
+    ys = np.empty(n)
+    ls = np.empty(n)
+    for s in range(n):
+        j = order[s]
+        xs[s] = x[j]
+        ys[s] = y[j]
+        ls[s] = smoothing_length[j]
+    counts = _scan_padded(x, y, smoothing_length, n_query, kind, xs, ys, ls, order, cell_start, xmin, ymin, size,
+                          ncx, ncy, ROW_CAP, rows)
+    offsets = np.zeros(n_query + 1, np.int64)
+    over = 0
+    for k in range(n_query):
+        offsets[k + 1] = offsets[k] + counts[k]
+        if counts[k] > ROW_CAP:
+            over += 1
+    n_pairs = offsets[n_query]
+    neighbours = out if out.shape[0] >= n_pairs else np.empty(n_pairs + n_pairs // 10, np.int32)
+    _compact_rows(n_query, ROW_CAP, rows, counts, offsets, neighbours)
+    if over:
+        which = np.empty(over, np.int64)
+        i = 0
+        for k in range(n_query):
+            if counts[k] > ROW_CAP:
+                which[i] = k
+                i += 1
+        _fill_rows(x, y, smoothing_length, kind, order, cell_start, xmin, ymin, size, ncx, ncy, offsets,
+                   neighbours, which)
+    return offsets, neighbours, n_pairs
+
+
 def spatial_order(x: np.ndarray, y: np.ndarray, cell_size: float) -> np.ndarray:
     """A permutation of the points that visits them cell by cell, so that neighbours
     sit close in memory (used to reorder the working arrays each step)."""

@@ -15,10 +15,20 @@ import numpy as np
 import pytest
 
 from solver.kernels import GAUSSIAN, SUPPORT, WENDLAND
-from solver.neighbours import build_neighbours, split_length
+from solver.neighbours import ROW_CAP, build_neighbours, build_neighbours_one_pass, split_length
 from solver.small_sets import build_neighbours_serial
 
-BUILDS = pytest.mark.parametrize("build", [build_neighbours, build_neighbours_serial], ids=["parallel", "serial"])
+
+def one_pass(x, y, l, n_query, kind):
+    """``build_neighbours_one_pass`` with its row scratch, into a buffer too short to hold
+    the lists (a new one is made)."""
+    rows = np.empty(max(n_query, 1) * ROW_CAP, np.int32)
+    offsets, buffer, n_pairs = build_neighbours_one_pass(x, y, l, n_query, kind, rows, np.zeros(0, np.int32))
+    return offsets, buffer[:n_pairs]
+
+
+BUILDS = pytest.mark.parametrize("build", [build_neighbours, build_neighbours_serial, one_pass],
+                                 ids=["parallel", "serial", "one-pass"])
 KINDS = pytest.mark.parametrize("kind", [GAUSSIAN, WENDLAND], ids=["gaussian", "wendland"])
 
 
@@ -223,3 +233,33 @@ def test_random_sets_with_variable_and_a_few_very_large_lengths(build, kind, see
             pairs = search_pairs(build, x, y, l, n_query, kind)
             assert pairs == brute_pairs(x, y, l, n_query, kind), (large, n_query)
             assert all((j, k) in pairs for k, j in pairs if j < n_query)   # symmetric
+
+
+@KINDS
+@pytest.mark.parametrize("spread", [1.0, 3.0])
+def test_one_pass_lists_are_the_two_pass_lists_to_the_entry(kind, spread):
+    """The one-pass search writes the same lists in the same order as ``build_neighbours``
+    (the pair sums depend on it), also where rows overflow ROW_CAP (a dense cluster),
+    with ghosts that only serve as sources, into a kept buffer long enough for them,
+    and, with the row scratch too short or l spread over two grids, by falling back."""
+    rng = np.random.default_rng(7)
+    n = 3000
+    x = rng.uniform(0.0, 40e3, n)
+    y = rng.uniform(0.0, 30e3, n)
+    x[:400] = rng.normal(20e3, 600.0, 400)    # dense: more than ROW_CAP neighbours each
+    y[:400] = rng.normal(15e3, 600.0, 400)
+    l = 1000.0 * rng.uniform(1.0, spread, n)
+    n_query = 2600
+    ref_offsets, ref_neighbours = build_neighbours(x, y, l, n_query, kind)
+    assert np.diff(ref_offsets).max() > ROW_CAP
+    kept = np.full(ref_neighbours.size + 50, -1, np.int32)
+    for rows, out in ((np.empty(n_query * ROW_CAP, np.int32), kept),
+                      (np.empty(n_query * ROW_CAP, np.int32), np.zeros(0, np.int32)),
+                      (np.empty(n_query * ROW_CAP - 1, np.int32), kept)):
+        offsets, buffer, n_pairs = build_neighbours_one_pass(x, y, l, n_query, kind, rows, out)
+        assert np.array_equal(offsets, ref_offsets)
+        assert n_pairs == ref_neighbours.size and np.array_equal(buffer[:n_pairs], ref_neighbours)
+    offsets, buffer, n_pairs = build_neighbours_one_pass(x, y, l, n_query, kind,
+                                                         np.empty(n_query * ROW_CAP, np.int32), kept)
+    if spread == 1.0:
+        assert buffer is kept or np.shares_memory(buffer, kept)
