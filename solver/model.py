@@ -31,12 +31,13 @@ from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
-from .neighbours import spatial_order
+from .neighbours import ROW_CAP, build_neighbours_one_pass, spatial_order
 from .params import IceParams
 from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, begin_substep_small,
                          cache_matches, derived_fields, finish_substep_small,
                          first_bad_alive, forcing_terms, gather_alive, gather_finite, load_velocity_stress,
                          rebuild_small, scatter_smoothing_length, scatter_step, search_cell_length)
+from .sph import pair_gradients_fused
 from .state import ParticleState
 from .workspace import Workspace
 
@@ -52,6 +53,19 @@ _SMALL_FIELDS = ("x", "y", "u", "v", "s11", "s22", "s12", "smoothing_length", "m
                  "mass_density", "mean_thickness", "concentration")
 # dynamics forcing arrays gathered at the alive particles, checked finite, every step
 FORCING_FIELDS = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water")
+# the largest scratch (bytes) of the one-pass neighbour search (ROW_CAP int32 slots a particle)
+# the model keeps; larger sets search in two passes
+ROW_SCRATCH_BYTES = 64 * 2 ** 20
+_NO_NEIGHBOURS = np.zeros(0, np.int32)
+
+
+def _kept(pool: dict, name: str, size: int) -> np.ndarray:
+    """The first ``size`` float64 of the pool's buffer ``name``, (re)allocated 10 % longer
+    when too short."""
+    buffer = pool.get(name)
+    if buffer is None or buffer.shape[0] < size:
+        buffer = pool[name] = np.empty(size + size // 10)
+    return buffer[:size]
 
 
 class DynamicsModel:
@@ -137,6 +151,12 @@ class DynamicsModel:
         self.derived_interval = int(derived_interval)
         self._steps_since_refresh = 0
         self._cache: dict | None = None
+        # the pair arrays of the large-set rebuild (neighbours, dw, mdw, correction) in two
+        # sets used in turn, kept from step to step: the latest workspace stays intact
+        # while the next is built, and no rebuild pays the page faults of fresh arrays
+        self._pair_pools: tuple[dict, dict] = ({}, {})
+        self._pool_turn = 0
+        self._row_scratch = _NO_NEIGHBOURS
         # rms velocity increment (m/s) of each pseudo-iteration of the last substep
         self.last_residual_history = np.zeros(0)
 
@@ -323,7 +343,16 @@ class DynamicsModel:
             m_all = np.concatenate([mass, mass[parent]])
             search = l_all * skin_factor
         kern = self._kernels(n)
-        offsets, neighbours = kern.build_neighbours(x_all, y_all, search, n, self.kind)
+        large = kern is PARALLEL
+        if large:
+            self._pool_turn ^= 1
+            pool = self._pair_pools[self._pool_turn]
+            offsets, buffer, n_pairs = build_neighbours_one_pass(x_all, y_all, search, n, self.kind,
+                                                                 self._rows(n), pool.get("neighbours", _NO_NEIGHBOURS))
+            pool["neighbours"] = buffer
+            neighbours = buffer[:n_pairs]
+        else:
+            offsets, neighbours = kern.build_neighbours(x_all, y_all, search, n, self.kind)
         density = kern.mass_density_summation(x_all, y_all, m_all, l_all, n, offsets, neighbours, self.kind)
         l_min = float(sl.min()) if n else 0.0
         if self.neighbour_skin > 0 and n:
@@ -345,7 +374,16 @@ class DynamicsModel:
             density_all = np.concatenate([density, density[parent]])
         strength = p.ice_strength * mean_thickness * np.exp(
             -p.strength_concentration_exponent * (1.0 - concentration))
-        if self.needs_stress and n:
+        if self.needs_stress and n and large:
+            # the three pair kernels below in one pass, into kept buffers (the same bits)
+            n_pairs = neighbours.shape[0]
+            dw_x, dw_y, mdw_x, mdw_y = (_kept(pool, name, n_pairs) for name in ("dw_x", "dw_y", "mdw_x", "mdw_y"))
+            corr = _kept(pool, "correction", 4 * n).reshape(n, 4)
+            pair_gradients_fused(x_all, y_all, l_all, m_all, density_all, n, offsets, neighbours, self.kind,
+                                 self.gradient_correction, dw_x, dw_y, mdw_x, mdw_y, corr)
+            if not self.gradient_correction:
+                corr[:] = (1.0, 0.0, 0.0, 1.0)
+        elif self.needs_stress and n:
             dw_x, dw_y = kern.pair_kernel_gradients(x_all, y_all, l_all, n, offsets, neighbours, self.kind)
             if self.gradient_correction:
                 corr = kern.gradient_correction(x_all, y_all, m_all, density_all, n, offsets, neighbours, dw_x, dw_y)
@@ -361,6 +399,16 @@ class DynamicsModel:
                        "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
                        "l_lists": sl.copy(), "l_min": l_min}
         return work
+
+    def _rows(self, n: int) -> np.ndarray:
+        """Scratch of the one-pass neighbour search for n queries (kept; empty beyond
+        ROW_SCRATCH_BYTES, which leaves the search to its two passes)."""
+        size = n * ROW_CAP
+        if size * 4 > ROW_SCRATCH_BYTES:
+            return _NO_NEIGHBOURS
+        if self._row_scratch.shape[0] < size:
+            self._row_scratch = np.empty(size + size // 10, np.int32)
+        return self._row_scratch
 
     def _workspace(self, n, x_all, y_all, m_all, density_all, l_all, floe, concentration, strength,
                    offsets, neighbours, dw_x, dw_y, mdw_x, mdw_y, corr, parent, reflection) -> Workspace:

@@ -215,3 +215,62 @@ def stress_divergence_all(q11, q22, q12, mass, n_query, offsets, neighbours, dw_
         ax[k] = a[0]
         ay[k] = a[1]
     return ax, ay
+
+
+@njit(cache=True, fastmath=True)
+def _pair_gradient(xk, yk, xj, yj, lk, lj, kind):
+    """grad_k W_kj of one pair, with ``pair_kernel_gradients``' arithmetic and fast-math
+    flags (a separate compilation, so that its flags stay on its own instructions)."""
+    dx = xk - xj
+    dy = yk - yj
+    factor = kernel_gradient_factor(dx * dx + dy * dy, 0.5 * (lk + lj), kind)
+    return factor * dx, factor * dy
+
+
+@njit(cache=True, parallel=True)
+def pair_gradients_fused(x, y, smoothing_length, mass, mass_density, n_query, offsets, neighbours, kind, corrected,
+                         dw_x, dw_y, mdw_x, mdw_y, corr):
+    """``pair_kernel_gradients``, ``gradient_correction`` (when ``corrected``; ``corr``
+    (n_query, 4) is left alone otherwise) and ``mass_weighted_gradients`` in one pass
+    over the pairs, each value with the arithmetic of its own kernel, so the same to
+    the bit. Written into dw_x, dw_y, mdw_x, mdw_y (at least as long as ``neighbours``:
+    buffers kept from step to step, which spares the page faults of four fresh arrays
+    of the pair count, and ``corr``."""
+    for k in prange(n_query):
+        xk = x[k]
+        yk = y[k]
+        lk = smoothing_length[k]
+        b11 = 0.0
+        b12 = 0.0
+        b21 = 0.0
+        b22 = 0.0
+        inv_density = 1.0 / mass_density[k]
+        for p in range(offsets[k], offsets[k + 1]):
+            j = neighbours[p]
+            gx, gy = _pair_gradient(xk, yk, x[j], y[j], lk, smoothing_length[j], kind)
+            dw_x[p] = gx
+            dw_y[p] = gy
+            mj = mass[j]
+            mdw_x[p] = mj * gx
+            mdw_y[p] = mj * gy
+            if corrected:
+                weight = mj * inv_density
+                rx = x[j] - xk
+                ry = y[j] - yk
+                b11 += weight * rx * gx
+                b12 += weight * rx * gy
+                b21 += weight * ry * gx
+                b22 += weight * ry * gy
+        if corrected:
+            det = b11 * b22 - b12 * b21
+            scale = b11 * b11 + b12 * b12 + b21 * b21 + b22 * b22
+            if scale > 0.0 and abs(det) > 1e-6 * scale:
+                corr[k, 0] = b22 / det
+                corr[k, 1] = -b12 / det
+                corr[k, 2] = -b21 / det
+                corr[k, 3] = b11 / det
+            else:
+                corr[k, 0] = 1.0
+                corr[k, 1] = 0.0
+                corr[k, 2] = 0.0
+                corr[k, 3] = 1.0

@@ -6,6 +6,11 @@ and kernel gradients once, and hands the workspace to the rheology's solver. Ind
 0..n_real-1 are real particles, n_real.. are ghosts (sources only: they are never
 updated, only refreshed from their parents, V_g = Q V_p and sigma_g = Q sigma_p Q,
 inside the pseudo-iterations).
+
+For large sets (the parallel kernels) the pair arrays (neighbours, dw_x/dw_y,
+mdw_x/mdw_y, correction) are views of buffers the model keeps in two sets used in
+turn: the workspace the model holds stays intact while the next one is built, but one
+two rebuilds old is overwritten, so copy what must outlive it.
 """
 from __future__ import annotations
 
