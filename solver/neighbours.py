@@ -280,15 +280,35 @@ def build_neighbours(x, y, smoothing_length, n_query, kind):
     return offsets, neighbours
 
 
+@njit(cache=True)
+def _band_margin(x, y, n, xmin, ymin, size):
+    """A length (m) far above the rounding of the cell arithmetic (cell edges
+    origin + j size against int((v - origin) / size), and the query's distances to
+    them): 1e-6 of a cell plus 1e-9 of the largest coordinate magnitude. A band
+    bound moved out by it can only widen the cells ``_scan_padded`` visits."""
+    big = max(abs(xmin), abs(ymin))
+    for i in range(n):
+        big = max(big, abs(x[i]), abs(y[i]))
+    return 1e-6 * size + 1e-9 * big
+
+
 @njit(cache=True, parallel=True)
-def _scan_padded(x, y, l, n_query, kind, xs, ys, ls, order, cell_start, xmin, ymin, size, ncx, ncy, cap, rows):
+def _scan_padded(x, y, l, n_query, kind, xs, ys, ls, order, cell_start, xmin, ymin, size, ncx, ncy, cap, rows,
+                 lmax):
     """``_count`` and ``_fill`` in one pass: the lists of the first n_query points, in the
     order ``_fill`` writes them, into fixed rows of ``cap`` slots (``rows[k * cap + c]``);
     returns every query's full count (a row holding more than ``cap`` is only counted
     past its cap). The candidates are read from cell-ordered copies (xs, ys, ls =
-    x, y, l at ``order``), so the scan streams memory; the arithmetic is ``_count``'s."""
+    x, y, l at ``order``), so the scan streams memory; the arithmetic is ``_count``'s.
+    Of the cells ``_count`` visits it skips those that cannot hold a neighbour: a row of
+    cells whose band lies farther in y than the query's largest pair radius
+    R = s (l_k + lmax) / 2, and, in a row at y distance d, the cells beyond
+    sqrt(R^2 - d^2) in x (found by ``cell_range``), both with a margin of
+    ``_band_margin`` for the rounding of the cell arithmetic; every pair the test can
+    accept is still visited, in the same order, so the lists are the same."""
     counts = np.zeros(n_query, np.int64)
     inv = 1.0 / size
+    margin = _band_margin(x, y, n_query, xmin, ymin, size)
     for k in prange(n_query):
         xk = x[k]
         yk = y[k]
@@ -297,9 +317,24 @@ def _scan_padded(x, y, l, n_query, kind, xs, ys, ls, order, cell_start, xmin, ym
         y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
         c = 0
         base = k * cap
+        reach = support_radius(0.5 * (lk + lmax), kind) + margin
         for jy in range(y_lo, y_hi + 1):
-            # cells x_lo..x_hi of a row are consecutive in the sort: one run of candidates
-            for s in range(cell_start[jy * ncx + x_lo], cell_start[jy * ncx + x_hi + 1]):
+            # the y distance from the query to the row's band (cell 0 and the last cell
+            # also hold the points the clamp of ``cell_index`` puts there)
+            gap = 0.0
+            if jy > 0:
+                gap = max(gap, ymin + jy * size - yk)
+            if jy < ncy - 1:
+                gap = max(gap, yk - (ymin + (jy + 1) * size))
+            gap = max(gap - margin, 0.0)
+            if gap >= reach:
+                continue
+            half = math.sqrt(reach * reach - gap * gap) + margin
+            rx_lo, rx_hi = cell_range(xk, half, xmin, inv, ncx)
+            rx_lo = max(rx_lo, x_lo)
+            rx_hi = min(rx_hi, x_hi)
+            # cells rx_lo..rx_hi of a row are consecutive in the sort: one run of candidates
+            for s in range(cell_start[jy * ncx + rx_lo], cell_start[jy * ncx + rx_hi + 1]):
                 j = order[s]
                 if j == k:
                     continue
@@ -390,7 +425,7 @@ def build_neighbours_one_pass(x, y, smoothing_length, n_query, kind, rows, out):
         ys[s] = y[j]
         ls[s] = smoothing_length[j]
     counts = _scan_padded(x, y, smoothing_length, n_query, kind, xs, ys, ls, order, cell_start, xmin, ymin, size,
-                          ncx, ncy, ROW_CAP, rows)
+                          ncx, ncy, ROW_CAP, rows, lmax)
     offsets = np.zeros(n_query + 1, np.int64)
     over = 0
     for k in range(n_query):
