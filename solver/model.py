@@ -166,7 +166,7 @@ class DynamicsModel:
         self._check_state(state)
         state.smoothing_length[:] = state.reference_smoothing_length
         self._cache = None
-        work = self._prepare(state)
+        work = self._prepare(state, gradients=False)
         idx = self._cache["index"]
         state.reference_mass_density[idx] = work.mass_density[:work.n_real]
         self._update_smoothing_length(state, idx, work.mass_density[:work.n_real])
@@ -302,10 +302,19 @@ class DynamicsModel:
                                                                    self.kind)
         return l_new, again, 0.5 * l_min
 
-    def _prepare(self, state: ParticleState) -> Workspace:
-        """Working arrays at the current positions (from the cache when still valid)."""
+    def _prepare(self, state: ParticleState, gradients: bool = True) -> Workspace:
+        """Working arrays at the current positions (from the cache when still valid).
+        gradients False: the large-set rebuild may leave the pair kernel gradients,
+        correction matrices and mass-weighted gradients to the next call that asks for
+        them at the same positions (the rebuild at the end of a step: when the state
+        changes before the next step, as at a column step or a free-drift step, they
+        are never needed). They are computed from the workspace's own arrays, so the
+        same bits whenever they are computed."""
         if self._cache_valid(state):
-            return self._cache["work"]
+            work = self._cache["work"]
+            if gradients and self._cache.get("deferred") is not None:
+                self._pair_pass(work, self._cache.pop("deferred"))
+            return work
         reused = self._reuse_with_skin(state)
         if reused is not None:
             return reused
@@ -374,15 +383,13 @@ class DynamicsModel:
             density_all = np.concatenate([density, density[parent]])
         strength = p.ice_strength * mean_thickness * np.exp(
             -p.strength_concentration_exponent * (1.0 - concentration))
+        deferred = None
         if self.needs_stress and n and large:
-            # the three pair kernels below in one pass, into kept buffers (the same bits)
-            n_pairs = neighbours.shape[0]
-            dw_x, dw_y, mdw_x, mdw_y = (_kept(pool, name, n_pairs) for name in ("dw_x", "dw_y", "mdw_x", "mdw_y"))
-            corr = _kept(pool, "correction", 4 * n).reshape(n, 4)
-            pair_gradients_fused(x_all, y_all, l_all, m_all, density_all, n, offsets, neighbours, self.kind,
-                                 self.gradient_correction, dw_x, dw_y, mdw_x, mdw_y, corr)
-            if not self.gradient_correction:
-                corr[:] = (1.0, 0.0, 0.0, 1.0)
+            # the three pair kernels below in one pass, into kept buffers (the same bits),
+            # now or at the first call that needs them (``_pair_pass``)
+            dw_x = dw_y = mdw_x = mdw_y = np.zeros(0)
+            corr = np.zeros((n, 4))
+            deferred = pool
         elif self.needs_stress and n:
             dw_x, dw_y = kern.pair_kernel_gradients(x_all, y_all, l_all, n, offsets, neighbours, self.kind)
             if self.gradient_correction:
@@ -398,7 +405,27 @@ class DynamicsModel:
         self._cache = {"index": idx, "x": x.copy(), "y": y.copy(), "mass": mass.copy(),
                        "floe_thickness": floe.copy(), "work": work, "x_built": x.copy(), "y_built": y.copy(),
                        "l_lists": sl.copy(), "l_min": l_min}
+        if deferred is not None:
+            if gradients:
+                self._pair_pass(work, deferred)
+            else:
+                self._cache["deferred"] = deferred
         return work
+
+    def _pair_pass(self, work: Workspace, pool: dict) -> None:
+        """The pair kernel gradients, correction matrices (identity when off) and
+        mass-weighted gradients of a large-set workspace in one pass
+        (``sph.pair_gradients_fused``, the bits of the three separate kernels), into the
+        pool's buffers."""
+        n = work.n_real
+        n_pairs = work.neighbours.shape[0]
+        dw_x, dw_y, mdw_x, mdw_y = (_kept(pool, name, n_pairs) for name in ("dw_x", "dw_y", "mdw_x", "mdw_y"))
+        corr = _kept(pool, "correction", 4 * n).reshape(n, 4)
+        pair_gradients_fused(work.x, work.y, work.smoothing_length, work.mass, work.mass_density, n, work.offsets,
+                             work.neighbours, self.kind, self.gradient_correction, dw_x, dw_y, mdw_x, mdw_y, corr)
+        if not self.gradient_correction:
+            corr[:] = (1.0, 0.0, 0.0, 1.0)
+        work.dw_x, work.dw_y, work.mdw_x, work.mdw_y, work.correction = dw_x, dw_y, mdw_x, mdw_y, corr
 
     def _rows(self, n: int) -> np.ndarray:
         """Scratch of the one-pass neighbour search for n queries (kept; empty beyond
@@ -731,7 +758,7 @@ class DynamicsModel:
             state.alive[gone] = False
             diag.retired_count += int(gone.size)
             diag.retired_mass += float(state.mass[gone].sum())
-        new_work = self._prepare(state)
+        new_work = self._prepare(state, gradients=False)    # the density now, the gradients when used
         self._update_smoothing_length(state, self._cache["index"], new_work.mass_density[:new_work.n_real])
 
     def _substep(self, state, forcing, dt, diag: StepDiagnostics):

@@ -1,6 +1,7 @@
 """The large-set workspace rebuild (``DynamicsModel._prepare`` with the parallel kernels):
-the one-pass neighbour search and the fused pair pass (``sph.pair_gradients_fused``),
-written into buffers the model keeps, give the lists, kernel gradients, mass-weighted
+the one-pass neighbour search and the fused pair pass (``sph.pair_gradients_fused``,
+deferred from the end-of-step rebuild to its first use), written into buffers the
+model keeps, give the lists, kernel gradients, mass-weighted
 gradients and correction matrices of the separate kernels to the bit, and the buffers
 kept from step to step never overwrite the workspace the model holds."""
 import numpy as np
@@ -56,7 +57,10 @@ def test_large_rebuild_matches_the_separate_kernels_and_keeps_the_held_workspace
     kind = GAUSSIAN if kernel == "gaussian" else WENDLAND
     for _ in range(3):
         model.step(state, forcing, 600.0)
-        work = model._cache["work"]
+        # the end-of-step rebuild leaves the pair pass to the next step's first call
+        assert model._cache.get("deferred") is not None and model._cache["work"].dw_x.size == 0
+        work = model._prepare(state)
+        assert work is model._cache["work"] and "deferred" not in model._cache
         assert work.x.size > work.n_real                     # coast ghosts
         for name, expected in _separate(work, kind, corrected).items():
             got = getattr(work, name)
