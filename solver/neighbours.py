@@ -389,7 +389,7 @@ def _fill_rows(x, y, l, kind, order, cell_start, xmin, ymin, size, ncx, ncy, off
                         p += 1
 
 
-ROW_CAP = 64   # slots per query of the one-pass search (Bohai 1 km: 27 neighbours on average, 99.9 % <= 71)
+ROW_CAP = 32   # slots per query of the one-pass search (Bohai 1 km: 27 neighbours on average, 6 % of rows more)
 
 
 @njit(cache=True)
