@@ -10,8 +10,10 @@ currents, must not be combined with a tides file; the scene decides.)
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from forecast.errors import InputError
+from forecast.interpolate import _regular_point, _wrap
 from forecast.readers.base import Reader
 from forecast.readers.names import VARIABLES
 from forecast.readers.timeaxis import format_time
@@ -41,6 +43,7 @@ class Environment:
             self.readers[role] = list(value) if isinstance(value, (list, tuple)) else [value]
         self.provenance: dict[str, str] = {}
         self._candidate_cache: dict[str, list] = {}
+        self._wind_water_plan = None     # (wind reader, tides reader or None), or False (wind_and_water)
 
     def close(self) -> None:
         """Close every reader's files."""
@@ -156,6 +159,76 @@ class Environment:
             out.update({n: values[n] for n in water})
         return {n: out[n] for n in names}
 
+    def wind_and_water(self, time, lon, lat, alive=None):
+        """The wind (east, north), the water velocity (east, north) and its time rate at
+        the points where ``alive`` is True (every point when None), as ``sample`` of the
+        two wind components and ``water_velocity`` give them, to the last bit, in one
+        compiled pass: (6, n_alive) float64, or None where that pass does not apply (then
+        call those two). It applies when one gridded reader on a regular grid serves both
+        wind components at every time, no ocean reader serves currents and at most one
+        tides reader (on a regular grid, taking its point path) does."""
+        plan = self._wind_water_plan
+        if plan is None:
+            plan = self._wind_water_plan = self._plan_wind_water()
+        if plan is False:
+            return None
+        lon = np.asarray(lon)
+        lat = np.asarray(lat)
+        if lon.dtype != np.float64 or lat.dtype != np.float64 or lon.ndim != 1 or lat.shape != lon.shape:
+            return None
+        if alive is None:
+            alive = np.ones(lon.shape[0], np.bool_)
+        elif alive.dtype != np.bool_ or alive.shape != lon.shape:
+            return None
+        n_alive = int(np.count_nonzero(alive))
+        wind, tides = plan
+        tide_args = _NO_TIDES
+        if tides is not None:
+            harmonics = tides.harmonics
+            if n_alive < 2 or n_alive > harmonics.eastward[0].size:
+                return None    # one point: numpy's pairwise sum; more points than cells: the grid path
+            rotor = harmonics._rotor(np.datetime64(time, "ns"))
+            lon0, dlon, lat0, dlat = tides.geometry.regular
+            tide_args = (True, harmonics.real_stack(), float(tides.geometry.centre), lon0,
+                         1.0 / dlon if dlon else 0.0, lat0, 1.0 / dlat if dlat else 0.0, rotor.real.copy(),
+                         rotor.imag.copy(), harmonics.omega * rotor.imag, harmonics.omega * rotor.real)
+        lower, upper, weight, inv_dt = wind._bracket(time, _WIND)
+        wind._retain({lower, upper})
+        lon0, dlon, lat0, dlat = wind.geometry.regular
+        out = np.empty((6, n_alive))
+        _wind_and_tides(alive, lon, lat, wind._stack(_WIND, lower), wind._stack(_WIND, upper), float(weight),
+                        float(inv_dt), float(wind.geometry.centre), lon0, 1.0 / dlon if dlon else 0.0, lat0,
+                        1.0 / dlat if dlat else 0.0, *tide_args, out)
+        return out
+
+    def _plan_wind_water(self):
+        """(wind reader, tides reader or None) for :meth:`wind_and_water`, or False; sets
+        the provenance of the four variables as ``sample`` and ``water_velocity`` do."""
+        from forecast.readers.gridded import GriddedReader
+        from forecast.readers.tidal import TidalReader
+
+        if type(self).sample is not Environment.sample or type(self).water_velocity is not Environment.water_velocity:
+            return False   # a subclass that serves the forcing otherwise
+        found = [self._candidates(name) for name in _WIND]
+        if any(len(c) != 1 for c in found) or found[0][0][1] is not found[1][0][1]:
+            return False
+        wind = found[0][0][1]
+        if (type(wind) is not GriddedReader or wind.time_axis is None or wind.geometry.regular is None
+                or wind.flag_name is not None):
+            return False
+        ocean, tides = self._ocean_and_tides(WATER[0])
+        if ocean or len(tides) > 1 or any(WATER[1] not in r.variables for r in tides):
+            return False
+        tide = tides[0] if tides else None
+        if tide is not None and (type(tide) is not TidalReader or tide.geometry.regular is None):
+            return False
+        for name in _WIND:
+            self.provenance.setdefault(name, wind.provenance.get(name, _file(wind)))
+        for name in WATER:
+            self.provenance[name] = (" + ".join(r.provenance.get(name, _file(r)) for r in tides)
+                                     or "none (no ocean or tides input: still water)")
+        return wind, tide
+
     def water_velocity(self, time, lon, lat):
         """(u_east, v_north, du/dt, dv/dt): surface current in m/s and its local time
         rate in m/s2, the sum of the first ocean reader and every tides reader; zeros
@@ -182,6 +255,65 @@ class Environment:
             self.provenance[name] = (" + ".join(r.provenance.get(name, _file(r)) for r in parts)
                                      or "none (no ocean or tides input: still water)")
         return tuple(totals)
+
+
+_WIND = ("eastward_wind", "northward_wind")
+_NO_TIDES = (False, np.zeros((1, 1, 1)), 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+@njit(cache=True)
+def _wind_and_tides(alive, lon, lat, wind0, wind1, weight, inv_dt, wind_centre, w_lon0, w_inv_dlon, w_lat0,
+                    w_inv_dlat, has_tides, constants, tide_centre, t_lon0, t_inv_dlon, t_lat0, t_inv_dlat,
+                    cos_part, sin_part, rate_cos, rate_sin, out):
+    """:meth:`Environment.wind_and_water`'s pass. For the k-th alive point: the wind by
+    forecast.interpolate's bilinear-in-space, linear-in-time point kernel (as the
+    gridded reader's sample), the tidal constants (4 nc fields: eastward Re, Im,
+    northward Re, Im) by the same kernel at weight 0, then the harmonic sums of
+    forecast.tides._harmonic_sums in the same order, each added to 0.0 as
+    Environment.water_velocity adds the readers' parts to zeros. out (6, n_alive):
+    wind east, north, water east, north, their time rates."""
+    n_alive = out.shape[1]
+    wind = np.empty((wind0.shape[0], n_alive))
+    no_rates = np.empty((wind0.shape[0], 0))
+    n_const = constants.shape[0] if has_tides else 0
+    sampled = np.empty((n_const, n_alive))
+    no_const_rates = np.empty((n_const, 0))
+    nc = n_const // 4
+    k = 0
+    for i in range(alive.shape[0]):
+        if not alive[i]:
+            continue
+        _regular_point(wind0, wind1, weight, inv_dt, _wrap(lon[i], wind_centre), lat[i], w_lon0, w_inv_dlon,
+                       w_lat0, w_inv_dlat, wind, no_rates, False, k)
+        out[0, k] = wind[0, k]
+        out[1, k] = wind[1, k]
+        u = 0.0
+        v = 0.0
+        dudt = 0.0
+        dvdt = 0.0
+        if has_tides:
+            _regular_point(constants, constants, 0.0, 0.0, _wrap(lon[i], tide_centre), lat[i], t_lon0, t_inv_dlon,
+                           t_lat0, t_inv_dlat, sampled, no_const_rates, False, k)
+            for component in range(2):
+                base = 2 * nc * component
+                value = cos_part[0] * sampled[base, k] - sin_part[0] * sampled[base + nc, k]
+                rate = -rate_cos[0] * sampled[base, k] - rate_sin[0] * sampled[base + nc, k]
+                for c in range(1, nc):
+                    re = sampled[base + c, k]
+                    im = sampled[base + nc + c, k]
+                    value = value + (cos_part[c] * re - sin_part[c] * im)
+                    rate = rate + (-rate_cos[c] * re - rate_sin[c] * im)
+                if component == 0:
+                    u += value
+                    dudt += rate
+                else:
+                    v += value
+                    dvdt += rate
+        out[2, k] = u
+        out[3, k] = v
+        out[4, k] = dudt
+        out[5, k] = dvdt
+        k += 1
 
 
 def _covers(reader: Reader, t0, t1) -> bool:

@@ -92,6 +92,19 @@ def _rotate_onto_axes(alive, cos, sin, east0, north0, east1, north1, east2, nort
                 out[p, i] = 0.0
 
 
+@njit(cache=True)
+def _same_points(x, y, kept_x, kept_y):
+    """True when (x, y) equal the kept (kept_x, kept_y) element for element (a NaN never
+    equals: the positions are then computed again)."""
+    n = x.shape[0]
+    if kept_x.shape[0] != n or y.shape[0] != n or kept_y.shape[0] != n:
+        return False
+    for i in range(n):
+        if not (x[i] == kept_x[i] and y[i] == kept_y[i]):
+            return False
+    return True
+
+
 @dataclass
 class Bookkeeping:
     """What the run did, for run.json: counts, budgets, solver statistics, warnings."""
@@ -168,16 +181,40 @@ class ForecastModel:
         if splitter is not None:
             self.book.skips["mevp_step_splitting"] = splitter.describe()
         self._angle = None
+        #: (x, y, lon, lat, angle or None) of the last positions computed (:meth:`positions`)
+        self._where = None
         self._trig = None        # (angle array, alive mask or None when all alive, cos, sin)
         self._saved: dict[str, np.ndarray] = {}
+        self._before = None      # (fast?, concentration, floe thickness) before the step (_before_step)
         self._state_names = tuple(state.arrays())   # the state's array fields, in order
 
     # ------------------------------------------------------------- geography
     def positions(self, rotation: bool = False):
         """lon, lat (degrees) of every particle, and with ``rotation`` the east -> x angle
         there (lon, lat, angle; :meth:`rotation`), by ``LocalProjection.geographic`` (an
-        interpolated table of the inverse projection for large particle sets)."""
-        return self.projection.geographic(self.state.x, self.state.y, rotation)
+        interpolated table of the inverse projection for large particle sets).
+
+        The result of the last call is kept with the positions it was computed at and
+        given back while the particles have not moved (the thermodynamic step, the
+        adaptive step's forcing bounds, the next dynamics step and the writers all ask at
+        the same positions). The arrays given back are shared: callers must not write to
+        them."""
+        st = self.state
+        x, y = st.x, st.y
+        kept = self._where
+        if kept is not None and (kept[4] is not None or not rotation) and self._unmoved(kept, x, y):
+            return (kept[2], kept[3], kept[4]) if rotation else (kept[2], kept[3])
+        found = self.projection.geographic(x, y, rotation)
+        self._where = (np.array(x, copy=True), np.array(y, copy=True), found[0], found[1],
+                       found[2] if rotation else None)
+        return found
+
+    @staticmethod
+    def _unmoved(kept, x, y) -> bool:
+        if (x.dtype == np.float64 and y.dtype == np.float64 and x.ndim == 1 and y.ndim == 1
+                and kept[0].dtype == np.float64 and kept[1].dtype == np.float64):
+            return _same_points(x, y, kept[0], kept[1])
+        return bool(np.array_equal(x, kept[0]) and np.array_equal(y, kept[1]))
 
     def rotation(self, lon, lat):
         return self.projection.vector_rotation(lon, lat)
@@ -193,13 +230,19 @@ class ForecastModel:
         st = self.state
         alive = st.alive
         every = bool(alive.all())
-        lon_a, lat_a = (lon, lat) if every else (lon[alive], lat[alive])
-        wind = self.environment.sample(WIND, when, lon_a, lat_a)
-        u_w, v_w, dudt, dvdt = self.environment.water_velocity(when, lon_a, lat_a)
-        cos, sin = self._trigonometry(angle, alive, every)
         out = np.empty((6, st.n))
-        _rotate_onto_axes(alive, cos, sin, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in
-                                             (wind[WIND[0]], wind[WIND[1]], u_w, v_w, dudt, dvdt)), out)
+        sampler = getattr(self.environment, "wind_and_water", None)
+        fused = sampler(when, lon, lat, alive) if sampler is not None else None   # one compiled pass where it applies
+        if fused is not None:
+            cos, sin = self._trigonometry(angle, alive, every)
+            _rotate_onto_axes(alive, cos, sin, fused[0], fused[1], fused[2], fused[3], fused[4], fused[5], out)
+        else:
+            lon_a, lat_a = (lon, lat) if every else (lon[alive], lat[alive])
+            wind = self.environment.sample(WIND, when, lon_a, lat_a)
+            u_w, v_w, dudt, dvdt = self.environment.water_velocity(when, lon_a, lat_a)
+            cos, sin = self._trigonometry(angle, alive, every)
+            _rotate_onto_axes(alive, cos, sin, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in
+                                                 (wind[WIND[0]], wind[WIND[1]], u_w, v_w, dudt, dvdt)), out)
         forcing = DynamicsForcing(*out)
         if self.ssh_tilt:
             forcing.ssh_grad_x, forcing.ssh_grad_y = self.ssh_gradient(when)
@@ -275,8 +318,7 @@ class ForecastModel:
         saved = self._save_state() if splitter is not None else None
         alive_before = st.alive.copy()
         stepper = self.time_stepper
-        before = ((st.concentration[alive_before].copy(), st.floe_thickness[alive_before].copy())
-                  if stepper is not None else None)
+        before = self._before_step(st) if stepper is not None else None
         start = iteration * dt
         end = iteration + steps
         span = steps * dt
@@ -289,8 +331,12 @@ class ForecastModel:
         for k, d in enumerate(diags):
             self._record_dynamics(d, alive_before if k == 0 else None)
         if stepper is not None:
-            stepper.after(self.book, steps, len(diags), before,
-                          (st.concentration[alive_before], st.floe_thickness[alive_before]))
+            if before[0] is None:
+                stepper.after(self.book, steps, len(diags), (before[1][alive_before], before[2][alive_before]),
+                              (st.concentration[alive_before], st.floe_thickness[alive_before]))
+            else:
+                stepper.after_masked(self.book, steps, len(diags), alive_before, before[1], before[2],
+                                     st.concentration, st.floe_thickness)
         self.check_finite(end, dt, "dynamics")
         if self.thermo is not None and end % self.thermo_every == 0:
             self._thermo_step(end, dt, output_due)
@@ -304,7 +350,8 @@ class ForecastModel:
         interval = self.thermo_dt if coarsening is None else coarsening.interval(self.book, output_due)
         if interval <= 0.0:
             return
-        lon, lat = self.positions()
+        # with the rotation: the next dynamics step refreshes it at these positions
+        lon, lat, _ = self.positions(rotation=True)
         tforcing = self.thermo_forcing(self.time_at(end * dt), lon, lat)
         alive_before = st.alive.copy()
         h_before = st.floe_thickness[alive_before].copy() if coarsening is not None else None
@@ -326,6 +373,22 @@ class ForecastModel:
             t_after = (np.array(surface, float)[alive_before] if t_before is not None and surface is not None
                        else None)
             coarsening.measured(self.book, interval, h_before, st.floe_thickness[alive_before], t_before, t_after)
+
+    def _before_step(self, st):
+        """Concentration and floe thickness before a step, for the adaptive step's
+        deformation rate: (True, copies) in buffers kept from step to step when the
+        compiled comparison applies (float64 (n,) arrays, bool alive), else (None, copies)."""
+        kept = self._before
+        c, h = st.concentration, st.floe_thickness
+        if kept is None or kept[1].shape != c.shape or kept[2].shape != h.shape or kept[1].dtype != c.dtype \
+                or kept[2].dtype != h.dtype:
+            fast = (c.dtype == np.float64 and h.dtype == np.float64 and c.ndim == 1 and h.shape == c.shape
+                    and st.alive.dtype == np.bool_ and st.alive.shape == c.shape) or None
+            kept = self._before = (fast, c.copy(), h.copy())
+        else:
+            np.copyto(kept[1], c)
+            np.copyto(kept[2], h)
+        return kept
 
     def _save_state(self) -> dict[str, np.ndarray]:
         """The state before a step the splitter may undo, copied into buffers kept from
@@ -427,7 +490,8 @@ class ForecastModel:
         st = self.state
         lon, lat, angle = self.positions(rotation=True)
         u_east, v_north = rotate(st.u, st.v, -angle)
-        return Snapshot(time=self.time_at(iteration * dt), iteration=iteration, lon=lon, lat=lat, x=st.x.copy(),
+        return Snapshot(time=self.time_at(iteration * dt), iteration=iteration, lon=lon.copy(), lat=lat.copy(),
+                        x=st.x.copy(),
                         y=st.y.copy(), u_east=u_east, v_north=v_north, mass=st.mass.copy(),
                         floe_thickness=st.floe_thickness.copy(), concentration=st.concentration.copy(),
                         smoothing_length=st.smoothing_length.copy(), alive=st.alive.copy())

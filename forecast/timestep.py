@@ -86,6 +86,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 #: m/s, the scene's rms free-drift speed below which relative forcing changes are taken
 #: against this floor: a drift of 2 cm/s moves the ice 72 m in an hour, far below the 1-2 km particle
@@ -235,8 +236,14 @@ class AdaptiveSteps:
     def _free_drift(model, when, lon, lat, alpha):
         """u_fd = U_w + alpha W (east, north; m/s), U_w and dU_w/dt at ``when``."""
         env = model.environment
-        wind = env.sample(("eastward_wind", "northward_wind"), when, lon, lat)
-        u_w, v_w, dudt, dvdt = env.water_velocity(when, lon, lat)
+        sampler = getattr(env, "wind_and_water", None)
+        fused = sampler(when, lon, lat) if sampler is not None else None   # one compiled pass where it applies
+        if fused is not None:
+            wind = {"eastward_wind": fused[0], "northward_wind": fused[1]}
+            u_w, v_w, dudt, dvdt = fused[2], fused[3], fused[4], fused[5]
+        else:
+            wind = env.sample(("eastward_wind", "northward_wind"), when, lon, lat)
+            u_w, v_w, dudt, dvdt = env.water_velocity(when, lon, lat)
         fd = (u_w + alpha * np.asarray(wind["eastward_wind"], float),
               v_w + alpha * np.asarray(wind["northward_wind"], float))
         return fd, (u_w, v_w), (dudt, dvdt)
@@ -245,12 +252,32 @@ class AdaptiveSteps:
         """Count a step of k base steps; ``split``: the substeps the mEVP splitter used (1: none);
         ``before``, ``after``: (concentration, floe thickness) of the particles alive before
         the step, before and after it (for k_deformation)."""
-        rec = self.record(book)
+        largest = None
         if before is not None and after is not None and before[0].size:
             change = np.maximum(np.abs(after[0] - before[0]) / np.maximum(before[0], A_FLOOR),
                                 np.abs(after[1] - before[1]) / np.maximum(before[1], H_FLOOR))
             change = change[np.isfinite(change)]
-            rate = float(np.max(change)) / (k * self.base_dt) if change.size else 0.0
+            largest = float(np.max(change)) if change.size else -1.0
+        self._count(book, k, split, largest)
+
+    def after_masked(self, book, k: int, split: int, alive, concentration_before, thickness_before,
+                     concentration, thickness) -> None:
+        """:meth:`after` with the particles alive before the step given by the mask
+        ``alive`` over whole (n,) float64 arrays (before the step: copies; after: the
+        state's), in one compiled pass; the same rate to the last bit (the largest of
+        the same finite elementwise changes)."""
+        largest = None
+        if alive.any():
+            largest = float(_largest_change(alive, concentration_before, thickness_before, concentration,
+                                            thickness, A_FLOOR, H_FLOOR))
+        self._count(book, k, split, largest)
+
+    def _count(self, book, k: int, split: int, largest) -> None:
+        """``largest``: the largest finite relative change over the step (-1.0: none was
+        finite; None: no particle, the rate is kept)."""
+        rec = self.record(book)
+        if largest is not None:
+            rate = largest / (k * self.base_dt) if largest >= 0.0 else 0.0
             rec["deformation_rate_per_s"] = rate
             rec["largest_deformation_rate_per_s"] = max(float(rec["largest_deformation_rate_per_s"]), rate)
         rec["steps"] += 1
@@ -263,6 +290,27 @@ class AdaptiveSteps:
             rec["ceiling"] = max(1, int(k) // int(split))
         else:
             rec["ceiling"] = min(self.max_factor, 2 * int(rec["ceiling"]))
+
+
+@njit(cache=True)
+def _largest_change(alive, a0, h0, a1, h1, a_floor, h_floor):
+    """max over alive particles of the finite values of
+    max(|a1 - a0| / max(a0, a_floor), |h1 - h0| / max(h0, h_floor)), each operation as
+    numpy's (np.maximum gives NaN where either side is NaN); -1.0 when none is finite."""
+    largest = -1.0
+    for i in range(alive.shape[0]):
+        if not alive[i]:
+            continue
+        da = a0[i] if (a0[i] > a_floor or a0[i] != a0[i]) else a_floor
+        dh = h0[i] if (h0[i] > h_floor or h0[i] != h0[i]) else h_floor
+        p = abs(a1[i] - a0[i]) / da
+        q = abs(h1[i] - h0[i]) / dh
+        if p != p or q != q:
+            continue
+        c = p if p > q else q
+        if math.isfinite(c) and c > largest:
+            largest = c
+    return largest
 
 
 def starts_at_multiple(iteration: int, steps: int, every: int) -> bool:
