@@ -185,6 +185,7 @@ class ForecastModel:
         self._where = None
         self._trig = None        # (angle array, alive mask or None when all alive, cos, sin)
         self._saved: dict[str, np.ndarray] = {}
+        self._save_pairs = None  # (name, state array, buffer) of the last _save_state
         self._before = None      # (fast?, concentration, floe thickness) before the step (_before_step)
         self._state_names = tuple(state.arrays())   # the state's array fields, in order
 
@@ -395,6 +396,11 @@ class ForecastModel:
         step to step (allocated again only when an array's shape or dtype changes)."""
         buffers = self._saved
         state = self.state
+        pairs = self._save_pairs
+        if pairs is not None and all(getattr(state, name) is values for name, values, _ in pairs):
+            for _, values, kept in pairs:     # the same state arrays as last time: copy into their buffers
+                np.copyto(kept, values)
+            return buffers
         for name in self._state_names:
             values = getattr(state, name)
             kept = buffers.get(name)
@@ -402,6 +408,10 @@ class ForecastModel:
                 buffers[name] = values.copy()
             else:
                 np.copyto(kept, values)
+        self._save_pairs = tuple((name, getattr(state, name), buffers[name]) for name in self._state_names
+                                 if isinstance(getattr(state, name), np.ndarray))
+        if len(self._save_pairs) != len(self._state_names):
+            self._save_pairs = None
         return buffers
 
     def _advance(self, dynamics, iteration: int, start: float, dt: float, refresh_angle: bool = False):

@@ -192,7 +192,11 @@ class AdaptiveSteps:
         alive = st.alive
         if not alive.any():
             return {}
-        ice_rate = float(np.max(np.hypot(st.u[alive], st.v[alive]) / st.smoothing_length[alive]))
+        if (alive.dtype == np.bool_ and st.u.dtype == np.float64 and st.v.dtype == np.float64
+                and st.smoothing_length.dtype == np.float64):
+            ice_rate = float(_largest_speed_rate(alive, st.u, st.v, st.smoothing_length))
+        else:
+            ice_rate = float(np.max(np.hypot(st.u[alive], st.v[alive]) / st.smoothing_length[alive]))
         rate = max(ice_rate, float(kept["drift_cfl_rate_per_s"]))
         return {"forcing": int(kept["forcing"]), "cfl": _floor_steps(self.cfl, rate * self.base_dt)}
 
@@ -290,6 +294,20 @@ class AdaptiveSteps:
             rec["ceiling"] = max(1, int(k) // int(split))
         else:
             rec["ceiling"] = min(self.max_factor, 2 * int(rec["ceiling"]))
+
+
+@njit(cache=True)
+def _largest_speed_rate(alive, u, v, smoothing_length):
+    """np.max(np.hypot(u, v) / l) over the alive particles (at least one), NaN when any is NaN."""
+    largest = -np.inf
+    for i in range(alive.shape[0]):
+        if alive[i]:
+            r = math.hypot(u[i], v[i]) / smoothing_length[i]
+            if r != r:
+                return r
+            if r > largest:
+                largest = r
+    return largest
 
 
 @njit(cache=True)

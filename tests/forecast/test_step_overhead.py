@@ -117,3 +117,28 @@ def test_dynamics_forcing_fused_equals_the_general_path(seed_model):
         for name in ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_water"):
             a, b = getattr(fused, name), getattr(general, name)
             assert np.array_equal(a.view(np.int64), b.view(np.int64)), name
+
+
+def test_largest_speed_rate_equals_numpy():
+    from forecast.timestep import _largest_speed_rate
+
+    rng = np.random.default_rng(3)
+    for trial in range(50):
+        n = int(rng.integers(1, 300))
+        u = rng.standard_normal(n) * 10.0 ** rng.uniform(-8, 1, n)
+        v = rng.standard_normal(n) * 10.0 ** rng.uniform(-8, 1, n)
+        l = rng.uniform(100.0, 5000.0, n)
+        alive = rng.random(n) < 0.7
+        alive[int(rng.integers(n))] = True
+        if trial == 7:
+            u[alive.nonzero()[0][-1]] = np.nan
+        if trial == 8:
+            v[alive.nonzero()[0][0]] = np.inf
+        want = float(np.max(np.hypot(u[alive], v[alive]) / l[alive]))
+        got = float(_largest_speed_rate(alive, u, v, l))
+        assert (np.isnan(want) and np.isnan(got)) or got == want
+    big = rng.standard_normal(100_000)
+    rates = np.hypot(big, big[::-1]) / 3.0
+    got = np.array([_largest_speed_rate(np.ones(1, bool), big[i:i + 1], big[::-1][i:i + 1], np.full(1, 3.0))
+                    for i in range(0, 100_000, 97)])
+    np.testing.assert_array_equal(got, rates[::97])
