@@ -13,7 +13,10 @@ caller retires those particles. Particles with alive False are not touched.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from solver.errors import StateError, UnstableError
 from solver.forcing import ThermoForcing
@@ -32,6 +35,32 @@ PARALLEL_THRESHOLD = 512  # particles; below this the serial kernel avoids the t
 LONG_STEP = 21600.0  # s; beyond this the lagged albedo and explicit layer thickness lose accuracy
 BUDGET_WARNING = 1e-6  # relative energy residual above which a step warns (issue 3 closure)
 MASS_CONSISTENCY = 1e-9  # relative; m_k against rho_i A_k h_k a_k, rounding of M_k = rho_i A_k h_k
+
+
+def _as_column(value, n: int) -> np.ndarray:
+    """``value`` as a contiguous float64 (n,) array, read-only (a view of the caller's
+    array, as np.broadcast_to gives it; the same view without numpy's broadcasting
+    machinery when it is one already)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,) \
+            and value.flags.c_contiguous:
+        view = value.view()
+        view.flags.writeable = False
+        return view
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)))
+
+
+@njit(cache=True)
+def _forcing_clean(alive, air, wind, humidity, shortwave, longwave):
+    """True when the five forcing arrays are finite at every alive particle and the wind
+    speed and shortwave flux are >= 0 there (the checks of ColumnModel._forcing_arrays)."""
+    for k in range(alive.shape[0]):
+        if alive[k]:
+            if not (math.isfinite(air[k]) and math.isfinite(wind[k]) and math.isfinite(humidity[k])
+                    and math.isfinite(shortwave[k]) and math.isfinite(longwave[k])):
+                return False
+            if wind[k] < 0.0 or shortwave[k] < 0.0:
+                return False
+    return True
 
 
 class ColumnModel:
@@ -106,17 +135,22 @@ class ColumnModel:
     def _forcing_arrays(self, forcing: ThermoForcing, state: ParticleState) -> dict:
         arrays = {}
         alive = state.alive
+        n = state.n
         for name in REQUIRED_FORCING:
             value = getattr(forcing, name)
             if value is None:
                 raise StateError(f"ThermoForcing.{name} is missing: fill it with "
                                  "solver.thermo.parameterise.fill_missing first")
-            value = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), (state.n,)))
-            bad = alive & ~np.isfinite(value)
+            arrays[name] = _as_column(value, n)
+        if alive.dtype == np.bool_ and alive.shape == (n,) and _forcing_clean(
+                alive, arrays["air_temperature"], arrays["wind_speed"], arrays["specific_humidity"],
+                arrays["shortwave_down"], arrays["longwave_down"]):
+            return arrays      # one compiled pass found every value finite and the two >= 0 at alive particles
+        for name in REQUIRED_FORCING:
+            bad = alive & ~np.isfinite(arrays[name])
             if bad.any():
                 raise StateError(f"ThermoForcing.{name} is not finite at {int(bad.sum())} alive "
                                  f"particles (first index {int(np.flatnonzero(bad)[0])})")
-            arrays[name] = value
         if (arrays["wind_speed"][alive] < 0.0).any() or (arrays["shortwave_down"][alive] < 0.0).any():
             raise StateError("ThermoForcing.wind_speed and shortwave_down must be >= 0")
         return arrays

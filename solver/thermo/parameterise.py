@@ -81,7 +81,10 @@ def _field(values, name: str, n: int, low: float | None = None, high: float | No
     Non-finite values pass through (retired particles may carry them); the column step
     refuses them at alive particles, naming the field."""
     try:
-        array = np.broadcast_to(np.asarray(values, dtype=np.float64), (n,)).copy()
+        if type(values) is np.ndarray and values.dtype == np.float64 and values.shape == (n,):
+            array = values.copy()    # what broadcast_to(...).copy() gives, without its machinery
+        else:
+            array = np.broadcast_to(np.asarray(values, dtype=np.float64), (n,)).copy()
     except ValueError as exc:
         raise StateError(f"{name} has shape {np.shape(values)}, expected ({n},) or a scalar") from exc
     finite = array[np.isfinite(array)]
