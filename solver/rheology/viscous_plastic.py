@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import UnstableError
+from ..half_pairs import build_half_pairs, chunk_bounds
 from ..momentum import FREE_DRIFT_FASTMATH, free_drift_velocity, semi_implicit_velocity
 from ..serial import serial_twin
 from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradient_weighted
@@ -39,6 +40,7 @@ from ..workspace import Workspace
 
 METHODS = {"mevp": 0, "evp": 1, "explicit": 2}
 STOPPING = ("increment", "error")
+PAIR_LISTS = ("half", "full")
 MEVP, EVP, EXPLICIT = 0, 1, 2
 
 
@@ -428,6 +430,274 @@ def _fixed_stresses(index, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, c
         _relax_stress(k, t11, t22, t12, 1.0, inv_density[k], s11, s22, s12, q)
 
 
+@njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
+def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
+                           floe_thickness, strength, s11, s22, s12,
+                           offsets, neighbours, mdw_x, mdw_y, correction,
+                           bounds, start, split, half_nb, half_gx, half_gy,
+                           bx, by, u_water, v_water, coriolis, water_coefficient, cos_turn, sin_turn,
+                           ghost_parent, ghost_reflection, ghost_offset,
+                           ecc_inv2, delta_min, cice_replacement, dt,
+                           alpha_scale, stiffness, alpha_min, evp_damping,
+                           min_iterations, max_iterations, tolerance, history, relaxation,
+                           inactive, uniform_alpha=False, stop_on_error=False, error_history=None,
+                           error_exclude=0.0, check_every=10, stall_window=0, stall_factor=1.0):
+    """``pseudo_iterations`` on symmetric half pair lists (``solver.half_pairs``), for
+    uncorrected gradients: the same equations, arguments and returns, with each
+    real-real pair within a range of ``bounds`` visited once per pass and its term added
+    to both ends (the strain rate G_j += m_k (V_j - V_k) g, the divergence a_j -= m_k t).
+    Ranges run as ``prange`` iterations; a particle's sums are complete once its range
+    has reached it (its two-sided partners all have smaller indices), so its stress and
+    velocity are updated in the same loop, and its accumulator row is cleared for the
+    next pass. Rounding differs from the full lists by the order of the sums (about
+    1e-15 relative); the result is the same to the bit for any thread count at a given
+    number of ranges. The frozen particles' stresses (``_fixed_stresses``) use the full
+    lists, as in ``pseudo_iterations``.
+
+    Layout: the neighbour operands (u, v, m) and (q11, q22, q12, m), q = sigma / M^2,
+    share a kernel-local 64-byte row with the two-sided terms the particle receives, so a
+    pair visit reads and writes one cache line of j (11 % less time for the strain-rate
+    pass and 20 % for the divergence than separate accumulator arrays,
+    docs/bench/mevp-half-lists.md)."""
+    n_ghost = ghost_parent.shape[0]
+    n_all = u.shape[0]
+    n_inactive = inactive.shape[0]
+    n_active = n_real - n_inactive
+    chunks = bounds.shape[0] - 1
+    frozen = np.zeros(n_real, np.bool_)
+    for i in range(n_inactive):
+        frozen[inactive[i]] = True
+    # one 64-byte row per particle and pass: the operands a neighbour gathers and the
+    # two-sided terms it receives from smaller indices, so that a pair visit touches one
+    # cache line of j (uv: u, v, m, -, e11, e22, 2 e12, -; q: q11, q22, q12, m, a_x, a_y, -, -)
+    uv = np.zeros((n_all, 8))
+    q = np.zeros((n_all, 8))
+    for i in range(n_all):
+        uv[i, 0] = u[i]
+        uv[i, 1] = v[i]
+        uv[i, 2] = mass[i]
+        q[i, 3] = mass[i]
+    chunk_sq = np.zeros(chunks)
+    chunk_scaled = np.zeros(chunks)
+    common = uniform_alpha and method == MEVP
+    target11 = np.empty(n_real if common else 0)
+    target22 = np.empty(n_real if common else 0)
+    target12 = np.empty(n_real if common else 0)
+    if method == EVP:
+        sub_dt = dt / max_iterations
+    else:
+        sub_dt = dt
+    inv_density = np.empty(n_all)
+    zeta_factor = np.empty(n_real)
+    for k in prange(n_all):
+        inv_density[k] = 1.0 / mass_density[k]
+    for k in prange(n_real):
+        area_mass = mass_density[k] * smoothing_length[k] * smoothing_length[k]
+        if method == MEVP:
+            zeta_factor[k] = stiffness * dt / area_mass
+        else:
+            zeta_factor[k] = sub_dt / (evp_damping * area_mass)
+    qs = q[:, :3]
+    if n_inactive > 0:
+        _free_drift_start(inactive, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
+                          coriolis, cos_turn, sin_turn, dt, relaxation)
+        _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, False,
+                        strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)
+    residual = 0.0
+    estimate = 0.0
+    scaled = np.zeros(n_real if stop_on_error else 0)
+    keep = n_active - int(error_exclude * n_active)
+    watch = stop_on_error and method == MEVP and stall_window > 0
+    least = np.zeros(max_iterations if watch else 0)
+    done = 0
+    iterations = max_iterations if n_active > 0 else 0
+    for it in range(iterations):
+        # stress from V^p
+        for c in prange(chunks):
+            for k in range(bounds[c], bounds[c + 1]):
+                uk = uv[k, 0]
+                vk = uv[k, 1]
+                mk = uv[k, 2]
+                # the symmetric part only (the stress law reads e11, e22, e12): e_xy holds
+                # du/dy + dv/dx
+                exx = 0.0
+                eyy = 0.0
+                exy = 0.0
+                for p in range(start[k], split[k]):
+                    j = half_nb[p]
+                    du = uv[j, 0] - uk
+                    dv = uv[j, 1] - vk
+                    mj = uv[j, 2]
+                    wx = half_gx[p]
+                    wy = half_gy[p]
+                    pxx = du * wx
+                    pyy = dv * wy
+                    pxy = du * wy + dv * wx
+                    exx += mj * pxx
+                    eyy += mj * pyy
+                    exy += mj * pxy
+                    uv[j, 4] += mk * pxx
+                    uv[j, 5] += mk * pyy
+                    uv[j, 6] += mk * pxy
+                for p in range(split[k], start[k + 1]):
+                    j = half_nb[p]
+                    du = uv[j, 0] - uk
+                    dv = uv[j, 1] - vk
+                    mj = uv[j, 2]
+                    wx = half_gx[p]
+                    wy = half_gy[p]
+                    exx += mj * (du * wx)
+                    eyy += mj * (dv * wy)
+                    exy += mj * (du * wy + dv * wx)
+                inv_m = inv_density[k]
+                gxx = (exx + uv[k, 4]) * inv_m
+                gyy = (eyy + uv[k, 5]) * inv_m
+                gxy = 0.5 * ((exy + uv[k, 6]) * inv_m)
+                uv[k, 4] = 0.0
+                uv[k, 5] = 0.0
+                uv[k, 6] = 0.0
+                if frozen[k]:
+                    continue
+                t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gxy, gyy, strength[k],
+                                                             ecc_inv2, delta_min, cice_replacement)
+                if method == MEVP:
+                    alpha = max(alpha_scale * math.pi * math.sqrt(zeta * zeta_factor[k]), alpha_min)
+                elif method == EVP:
+                    alpha = 1.0 + zeta * zeta_factor[k]
+                else:
+                    alpha = 1.0
+                relaxation[k] = alpha
+                if common:
+                    target11[k] = t11
+                    target22[k] = t22
+                    target12[k] = t12
+                else:
+                    _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density[k], s11, s22, s12, qs)
+        if common:
+            largest = 1.0
+            for k in range(n_real):
+                if not frozen[k]:
+                    largest = max(largest, relaxation[k])
+            for k in prange(n_real):
+                if frozen[k]:
+                    continue
+                relaxation[k] = largest
+                _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
+                              s11, s22, s12, qs)
+        mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, ghost_offset, bx, by,
+                            mass_density)
+        for g_i in range(n_ghost):
+            i = n_real + g_i
+            inv_sq = inv_density[i] * inv_density[i]
+            q[i, 0] = s11[i] * inv_sq
+            q[i, 1] = s22[i] * inv_sq
+            q[i, 2] = s12[i] * inv_sq
+        # velocity from sigma^{p+1}
+        for c in prange(chunks):
+            part_sq = 0.0
+            part_scaled = 0.0
+            for k in range(bounds[c], bounds[c + 1]):
+                a11 = q[k, 0]
+                a22 = q[k, 1]
+                a12 = q[k, 2]
+                mk = q[k, 3]
+                ax = 0.0
+                ay = 0.0
+                for p in range(start[k], split[k]):
+                    j = half_nb[p]
+                    gx = half_gx[p]
+                    gy = half_gy[p]
+                    mj = q[j, 3]
+                    t12 = q[j, 2] + a12
+                    tx = (q[j, 0] + a11) * gx + t12 * gy
+                    ty = t12 * gx + (q[j, 1] + a22) * gy
+                    ax += mj * tx
+                    ay += mj * ty
+                    q[j, 4] -= mk * tx
+                    q[j, 5] -= mk * ty
+                for p in range(split[k], start[k + 1]):
+                    j = half_nb[p]
+                    gx = half_gx[p]
+                    gy = half_gy[p]
+                    mj = q[j, 3]
+                    t12 = q[j, 2] + a12
+                    ax += mj * ((q[j, 0] + a11) * gx + t12 * gy)
+                    ay += mj * (t12 * gx + (q[j, 1] + a22) * gy)
+                ax += q[k, 4]
+                ay += q[k, 5]
+                q[k, 4] = 0.0
+                q[k, 5] = 0.0
+                if frozen[k]:
+                    continue
+                if method == MEVP:
+                    beta = relaxation[k]
+                    gamma = 1.0
+                    uo = u_old[k]
+                    vo = v_old[k]
+                elif method == EVP:
+                    beta = float(max_iterations)
+                    gamma = 0.0
+                    uo = uv[k, 0]
+                    vo = uv[k, 1]
+                else:
+                    beta = 0.0
+                    gamma = 1.0
+                    uo = u_old[k]
+                    vo = v_old[k]
+                un, vn = semi_implicit_velocity(uv[k, 0], uv[k, 1], u_old[k], v_old[k], uo, vo, ax, ay,
+                                                bx[k], by[k], u_water[k], v_water[k], water_coefficient,
+                                                floe_thickness[k], coriolis[k], cos_turn, sin_turn,
+                                                beta, gamma, dt)
+                du = un - uv[k, 0]
+                dv = vn - uv[k, 1]
+                step_sq = du * du + dv * dv
+                part_sq += step_sq
+                if stop_on_error:
+                    scaled[k] = beta * math.sqrt(step_sq)
+                    part_scaled += beta * beta * step_sq
+                uv[k, 0] = un
+                uv[k, 1] = vn
+            chunk_sq[c] = part_sq
+            chunk_scaled[c] = part_scaled
+        sq = 0.0
+        sq_scaled = 0.0
+        for c in range(chunks):
+            sq += chunk_sq[c]
+            sq_scaled += chunk_scaled[c]
+        _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
+        residual = math.sqrt(sq / max(n_active, 1))
+        history[it] = residual
+        done = it + 1
+        if stop_on_error:
+            estimate = math.sqrt(sq_scaled / max(n_active, 1))
+            if error_history is not None:
+                error_history[it] = estimate
+            if watch:
+                least[it] = min(least[it - 1], estimate) if it > 0 else estimate
+            if method == MEVP and done >= min_iterations:
+                if estimate < tolerance:
+                    break
+                if keep < n_active and done % check_every == 0:
+                    estimate = _trimmed_rms(scaled, frozen, n_active, keep)
+                    if estimate < tolerance:
+                        break
+                if (watch and done % check_every == 0 and done - stall_window >= min_iterations
+                        and least[it] > stall_factor * least[it - stall_window]):
+                    break
+        elif method == MEVP and done >= min_iterations and residual < tolerance:
+            break
+        if method == EXPLICIT:
+            break
+    if n_inactive > 0:
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, False,
+                        strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)
+    for i in range(n_all):
+        u[i] = uv[i, 0]
+        v[i] = uv[i, 1]
+    return done, residual, estimate
+
+
 # one thread (small particle sets): no thread-pool launch per prange loop
 pseudo_iterations_serial = serial_twin(pseudo_iterations, fastmath=PAIR_SUM_FASTMATH)
 stress_speed_bounds_serial = serial_twin(stress_speed_bounds)
@@ -600,6 +870,13 @@ class ViscousPlastic:
         but steadily (W = 30, q = 0.9 flags 2; the plain E_p in place of m_p flags 27
         ridging solves and 4 Mehlmann ones that meet the bound). The solve at the fallback c~ is not tested: it runs to
         its bound or the cap as before. stall_window = 0: never (the cap only).
+    pair_lists: "full" (the default) or "half": on two threads or more, the pseudo-iterations
+        visit each real-real pair once per pass on symmetric half lists
+        (``pseudo_iterations_half``, ``solver.half_pairs``), the same equations to rounding
+        (about 1e-15 relative) with internal forces still cancelling pairwise, the same bits
+        run to run. The full lists are used regardless with gradient correction on
+        (corrected gradients are not antisymmetric), for lists that are not symmetric, and on
+        one thread (``solve_serial``) (docs/bench/mevp-half-lists.md).
     """
 
     method: str = "mevp"
@@ -623,6 +900,7 @@ class ViscousPlastic:
     error_check_every: int = 10
     stall_window: int = 50
     stall_factor: float = 0.95
+    pair_lists: str = "full"
 
     name = "viscous-plastic"
     needs_stress = True
@@ -653,6 +931,8 @@ class ViscousPlastic:
             raise ValueError(f"ViscousPlastic.stall_window must be >= 0, got {self.stall_window!r}")
         if not 0.0 < self.stall_factor <= 1.0:
             raise ValueError(f"ViscousPlastic.stall_factor must be in (0, 1], got {self.stall_factor!r}")
+        if self.pair_lists not in PAIR_LISTS:
+            raise ValueError(f"ViscousPlastic.pair_lists must be one of {sorted(PAIR_LISTS)}, got {self.pair_lists!r}")
         if self.alpha_min < 1.0:
             raise ValueError(f"ViscousPlastic.alpha_min must be >= 1, got {self.alpha_min!r}")
 
@@ -690,6 +970,20 @@ class ViscousPlastic:
                                     work.bx, work.by, ecc_inv2, float(dt))
         quiet = bound <= threshold
         return np.flatnonzero(~quiet).astype(np.int64), np.flatnonzero(quiet).astype(np.int64), bound
+
+    def _half_lists(self, work: Workspace, inactive: np.ndarray, threads: int):
+        """(bounds, start, split, nb, gx, gy) of ``solver.half_pairs.build_half_pairs`` for
+        this step's lists and active set, in max(2, threads) ranges (so one and two threads
+        give the same bits); None where the lists are not symmetric (the full lists then)."""
+        n = work.n_real
+        bounds = chunk_bounds(n, max(2, threads))
+        frozen = np.zeros(n, np.bool_)
+        frozen[inactive] = True
+        start, split, nb, gx, gy, balanced = build_half_pairs(n, work.offsets, work.neighbours, work.dw_x,
+                                                              work.dw_y, bounds, frozen)
+        if not balanced:
+            return None
+        return bounds, start, split, nb, gx, gy
 
     def _solve_serial(self, work, dt, params, history, stats, code, iterations, relaxation, ghost_offset, warnings):
         """``solve`` on one thread: the active set, the iterations and the redone solve in one
@@ -769,7 +1063,8 @@ class ViscousPlastic:
             history = np.zeros(iterations)
         relaxation = np.empty(work.n_real)
         ghost_offset = self._ghost_offset(work)
-        if numba.get_num_threads() == 1:
+        threads = numba.get_num_threads()
+        if threads == 1:
             return self._solve_serial(work, dt, params, history, stats, code, iterations, relaxation, ghost_offset,
                                       warnings)
         active, inactive, bound = self.active_set(work, dt, params, ghost_offset)
@@ -777,7 +1072,10 @@ class ViscousPlastic:
             stats["active"] = int(active.size)
             stats["inactive"] = int(inactive.size)
             stats["largest_inactive_bound"] = float(bound[inactive].max()) if inactive.size else 0.0
-        kernel = pseudo_iterations if numba.get_num_threads() > 1 else pseudo_iterations_serial
+        kernel = pseudo_iterations if threads > 1 else pseudo_iterations_serial
+        lists = None
+        if self.pair_lists == "half" and not work.corrected and kernel is not pseudo_iterations_serial:
+            lists = self._half_lists(work, inactive, threads)
         on_error = code == MEVP and self.stopping == "error"
         limit = self.error_tolerance if on_error else self.tolerance
         error_history = np.zeros(history.shape[0])
@@ -786,6 +1084,21 @@ class ViscousPlastic:
             start = [a.copy() for a in (work.u, work.v, work.s11, work.s22, work.s12)]
 
         def run(alpha_scale, stall_window=0):
+            if lists is not None:
+                bounds, start, split, nb, gx, gy = lists
+                return pseudo_iterations_half(
+                    code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
+                    work.smoothing_length, work.floe_thickness, work.strength,
+                    work.s11, work.s22, work.s12,
+                    work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction,
+                    bounds, start, split, nb, gx, gy,
+                    work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
+                    work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
+                    params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
+                    alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
+                    int(self.min_iterations), iterations, limit, history, relaxation, inactive,
+                    bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
+                    int(self.error_check_every), int(stall_window), float(self.stall_factor))
             return kernel(
                 code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
                 work.smoothing_length, work.floe_thickness, work.strength,
