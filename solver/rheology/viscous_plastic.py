@@ -870,13 +870,15 @@ class ViscousPlastic:
         but steadily (W = 30, q = 0.9 flags 2; the plain E_p in place of m_p flags 27
         ridging solves and 4 Mehlmann ones that meet the bound). The solve at the fallback c~ is not tested: it runs to
         its bound or the cap as before. stall_window = 0: never (the cap only).
-    pair_lists: "full" (the default) or "half": on two threads or more, the pseudo-iterations
+    pair_lists: "half" (the default) or "full": on two threads or more, the pseudo-iterations
         visit each real-real pair once per pass on symmetric half lists
         (``pseudo_iterations_half``, ``solver.half_pairs``), the same equations to rounding
         (about 1e-15 relative) with internal forces still cancelling pairwise, the same bits
         run to run. The full lists are used regardless with gradient correction on
         (corrected gradients are not antisymmetric), for lists that are not symmetric, and on
-        one thread (``solve_serial``) (docs/bench/mevp-half-lists.md).
+        one thread (``solve_serial``). 11 % less CPU per Gaussian iteration and 3 % per
+        Wendland one than "full" at 50,176 particles on the 2-core machine
+        (docs/bench/mevp-half-lists.md).
     """
 
     method: str = "mevp"
@@ -900,7 +902,7 @@ class ViscousPlastic:
     error_check_every: int = 10
     stall_window: int = 50
     stall_factor: float = 0.95
-    pair_lists: str = "full"
+    pair_lists: str = "half"
 
     name = "viscous-plastic"
     needs_stress = True
