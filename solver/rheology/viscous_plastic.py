@@ -454,11 +454,9 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
     number of ranges. The frozen particles' stresses (``_fixed_stresses``) use the full
     lists, as in ``pseudo_iterations``.
 
-    Layout: the neighbour operands (u, v, m) and (q11, q22, q12, m), q = sigma / M^2,
-    share a kernel-local 64-byte row with the two-sided terms the particle receives, so a
-    pair visit reads and writes one cache line of j (11 % less time for the strain-rate
-    pass and 20 % for the divergence than separate accumulator arrays,
-    docs/bench/mevp-half-lists.md)."""
+    Layout: the neighbour operands (u, v, m) and (q11, q22, q12, m), q = sigma / M^2, and
+    the two-sided terms the particle receives share one kernel-local 64-byte row, so a pair
+    visit reads and writes one cache line of j (docs/bench/mevp-half-lists.md)."""
     n_ghost = ghost_parent.shape[0]
     n_all = u.shape[0]
     n_inactive = inactive.shape[0]
@@ -467,16 +465,17 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
     frozen = np.zeros(n_real, np.bool_)
     for i in range(n_inactive):
         frozen[inactive[i]] = True
-    # one 64-byte row per particle and pass: the operands a neighbour gathers and the
-    # two-sided terms it receives from smaller indices, so that a pair visit touches one
-    # cache line of j (uv: u, v, m, -, e11, e22, 2 e12, -; q: q11, q22, q12, m, a_x, a_y, -, -)
+    # one 64-byte row per particle, uv[i] = (u, v, m, q11, q22, q12, a_x, a_y): the operands a
+    # neighbour gathers in either pass and the two-sided terms it receives from smaller
+    # indices, so that a pair visit touches one cache line of j. In the strain-rate pass the q
+    # slots of a range's particles hold their received (e11, e22, 2 e12) terms (cleared at the
+    # range's start; q is not read in that pass) until the particle's own stress replaces them.
     uv = np.zeros((n_all, 8))
-    q = np.zeros((n_all, 8))
     for i in range(n_all):
         uv[i, 0] = u[i]
         uv[i, 1] = v[i]
         uv[i, 2] = mass[i]
-        q[i, 3] = mass[i]
+    qs = uv[:, 3:6]
     chunk_sq = np.zeros(chunks)
     chunk_scaled = np.zeros(chunks)
     common = uniform_alpha and method == MEVP
@@ -497,7 +496,6 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
             zeta_factor[k] = stiffness * dt / area_mass
         else:
             zeta_factor[k] = sub_dt / (evp_damping * area_mass)
-    qs = q[:, :3]
     if n_inactive > 0:
         _free_drift_start(inactive, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
                           coriolis, cos_turn, sin_turn, dt, relaxation)
@@ -515,6 +513,10 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
     for it in range(iterations):
         # stress from V^p
         for c in prange(chunks):
+            for k in range(bounds[c], bounds[c + 1]):
+                uv[k, 3] = 0.0
+                uv[k, 4] = 0.0
+                uv[k, 5] = 0.0
             for k in range(bounds[c], bounds[c + 1]):
                 uk = uv[k, 0]
                 vk = uv[k, 1]
@@ -537,9 +539,9 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                     exx += mj * pxx
                     eyy += mj * pyy
                     exy += mj * pxy
-                    uv[j, 4] += mk * pxx
-                    uv[j, 5] += mk * pyy
-                    uv[j, 6] += mk * pxy
+                    uv[j, 3] += mk * pxx
+                    uv[j, 4] += mk * pyy
+                    uv[j, 5] += mk * pxy
                 for p in range(split[k], start[k + 1]):
                     j = half_nb[p]
                     du = uv[j, 0] - uk
@@ -551,13 +553,14 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                     eyy += mj * (dv * wy)
                     exy += mj * (du * wy + dv * wx)
                 inv_m = inv_density[k]
-                gxx = (exx + uv[k, 4]) * inv_m
-                gyy = (eyy + uv[k, 5]) * inv_m
-                gxy = 0.5 * ((exy + uv[k, 6]) * inv_m)
-                uv[k, 4] = 0.0
-                uv[k, 5] = 0.0
-                uv[k, 6] = 0.0
+                gxx = (exx + uv[k, 3]) * inv_m
+                gyy = (eyy + uv[k, 4]) * inv_m
+                gxy = 0.5 * ((exy + uv[k, 5]) * inv_m)
                 if frozen[k]:
+                    fixed_sq = inv_m * inv_m      # its fixed stress, as _fixed_stresses left it
+                    uv[k, 3] = s11[k] * fixed_sq
+                    uv[k, 4] = s22[k] * fixed_sq
+                    uv[k, 5] = s12[k] * fixed_sq
                     continue
                 t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gxy, gyy, strength[k],
                                                              ecc_inv2, delta_min, cice_replacement)
@@ -590,44 +593,44 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
         for g_i in range(n_ghost):
             i = n_real + g_i
             inv_sq = inv_density[i] * inv_density[i]
-            q[i, 0] = s11[i] * inv_sq
-            q[i, 1] = s22[i] * inv_sq
-            q[i, 2] = s12[i] * inv_sq
+            uv[i, 3] = s11[i] * inv_sq
+            uv[i, 4] = s22[i] * inv_sq
+            uv[i, 5] = s12[i] * inv_sq
         # velocity from sigma^{p+1}
         for c in prange(chunks):
             part_sq = 0.0
             part_scaled = 0.0
             for k in range(bounds[c], bounds[c + 1]):
-                a11 = q[k, 0]
-                a22 = q[k, 1]
-                a12 = q[k, 2]
-                mk = q[k, 3]
+                a11 = uv[k, 3]
+                a22 = uv[k, 4]
+                a12 = uv[k, 5]
+                mk = uv[k, 2]
                 ax = 0.0
                 ay = 0.0
                 for p in range(start[k], split[k]):
                     j = half_nb[p]
                     gx = half_gx[p]
                     gy = half_gy[p]
-                    mj = q[j, 3]
-                    t12 = q[j, 2] + a12
-                    tx = (q[j, 0] + a11) * gx + t12 * gy
-                    ty = t12 * gx + (q[j, 1] + a22) * gy
+                    mj = uv[j, 2]
+                    t12 = uv[j, 5] + a12
+                    tx = (uv[j, 3] + a11) * gx + t12 * gy
+                    ty = t12 * gx + (uv[j, 4] + a22) * gy
                     ax += mj * tx
                     ay += mj * ty
-                    q[j, 4] -= mk * tx
-                    q[j, 5] -= mk * ty
+                    uv[j, 6] -= mk * tx
+                    uv[j, 7] -= mk * ty
                 for p in range(split[k], start[k + 1]):
                     j = half_nb[p]
                     gx = half_gx[p]
                     gy = half_gy[p]
-                    mj = q[j, 3]
-                    t12 = q[j, 2] + a12
-                    ax += mj * ((q[j, 0] + a11) * gx + t12 * gy)
-                    ay += mj * (t12 * gx + (q[j, 1] + a22) * gy)
-                ax += q[k, 4]
-                ay += q[k, 5]
-                q[k, 4] = 0.0
-                q[k, 5] = 0.0
+                    mj = uv[j, 2]
+                    t12 = uv[j, 5] + a12
+                    ax += mj * ((uv[j, 3] + a11) * gx + t12 * gy)
+                    ay += mj * (t12 * gx + (uv[j, 4] + a22) * gy)
+                ax += uv[k, 6]
+                ay += uv[k, 7]
+                uv[k, 6] = 0.0
+                uv[k, 7] = 0.0
                 if frozen[k]:
                     continue
                 if method == MEVP:
