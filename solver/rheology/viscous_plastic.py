@@ -433,7 +433,7 @@ def _fixed_stresses(index, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, c
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
                            floe_thickness, strength, s11, s22, s12,
-                           offsets, neighbours, mdw_x, mdw_y, correction,
+                           offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                            bounds, start, split, half_nb, half_gx, half_gy,
                            bx, by, u_water, v_water, coriolis, water_coefficient, cos_turn, sin_turn,
                            ghost_parent, ghost_reflection, ghost_offset,
@@ -442,10 +442,12 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                            min_iterations, max_iterations, tolerance, history, relaxation,
                            inactive, uniform_alpha=False, stop_on_error=False, error_history=None,
                            error_exclude=0.0, check_every=10, stall_window=0, stall_factor=1.0):
-    """``pseudo_iterations`` on symmetric half pair lists (``solver.half_pairs``), for
-    uncorrected gradients: the same equations, arguments and returns, with each
-    real-real pair within a range of ``bounds`` visited once per pass and its term added
-    to both ends (the strain rate G_j += m_k (V_j - V_k) g, the divergence a_j -= m_k t).
+    """``pseudo_iterations`` on symmetric half pair lists (``solver.half_pairs``): the same
+    equations, arguments and returns, with each real-real pair within a range of ``bounds``
+    visited once per pass and its term added to both ends (the strain rate
+    G_j += m_k (V_j - V_k) g, the divergence a_j -= m_k t). The gradient correction
+    multiplies a particle's summed gradient (G_k L_k, seed eq. 15 with Bonet and Lok
+    1999), so it applies after the half-list sum as after the full one.
     Ranges run as ``prange`` iterations; a particle's sums are complete once its range
     has reached it (its two-sided partners all have smaller indices), so its stress and
     velocity are updated in the same loop, and its accumulator row is cleared for the
@@ -500,7 +502,7 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
         _free_drift_start(inactive, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
                           coriolis, cos_turn, sin_turn, dt, relaxation)
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
-        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, False,
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)
     residual = 0.0
     estimate = 0.0
@@ -521,48 +523,100 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                 uk = uv[k, 0]
                 vk = uv[k, 1]
                 mk = uv[k, 2]
-                # the symmetric part only (the stress law reads e11, e22, e12): e_xy holds
-                # du/dy + dv/dx
-                exx = 0.0
-                eyy = 0.0
-                exy = 0.0
-                for p in range(start[k], split[k]):
-                    j = half_nb[p]
-                    du = uv[j, 0] - uk
-                    dv = uv[j, 1] - vk
-                    mj = uv[j, 2]
-                    wx = half_gx[p]
-                    wy = half_gy[p]
-                    pxx = du * wx
-                    pyy = dv * wy
-                    pxy = du * wy + dv * wx
-                    exx += mj * pxx
-                    eyy += mj * pyy
-                    exy += mj * pxy
-                    uv[j, 3] += mk * pxx
-                    uv[j, 4] += mk * pyy
-                    uv[j, 5] += mk * pxy
-                for p in range(split[k], start[k + 1]):
-                    j = half_nb[p]
-                    du = uv[j, 0] - uk
-                    dv = uv[j, 1] - vk
-                    mj = uv[j, 2]
-                    wx = half_gx[p]
-                    wy = half_gy[p]
-                    exx += mj * (du * wx)
-                    eyy += mj * (dv * wy)
-                    exy += mj * (du * wy + dv * wx)
                 inv_m = inv_density[k]
-                gxx = (exx + uv[k, 3]) * inv_m
-                gyy = (eyy + uv[k, 4]) * inv_m
-                gxy = 0.5 * ((exy + uv[k, 5]) * inv_m)
+                if corrected:
+                    # the whole gradient, times L_k after the sum (seed eq. 15 with the
+                    # Bonet-Lok correction, as velocity_gradient_weighted); the fourth
+                    # received term goes to the a_x slot, which is zero outside the
+                    # divergence pass and is cleared again once read
+                    gxx = 0.0
+                    gxy = 0.0
+                    gyx = 0.0
+                    gyy = 0.0
+                    for p in range(start[k], split[k]):
+                        j = half_nb[p]
+                        du = uv[j, 0] - uk
+                        dv = uv[j, 1] - vk
+                        mj = uv[j, 2]
+                        wx = half_gx[p]
+                        wy = half_gy[p]
+                        pxx = du * wx
+                        pxy = du * wy
+                        pyx = dv * wx
+                        pyy = dv * wy
+                        gxx += mj * pxx
+                        gxy += mj * pxy
+                        gyx += mj * pyx
+                        gyy += mj * pyy
+                        uv[j, 3] += mk * pxx
+                        uv[j, 4] += mk * pxy
+                        uv[j, 5] += mk * pyx
+                        uv[j, 6] += mk * pyy
+                    for p in range(split[k], start[k + 1]):
+                        j = half_nb[p]
+                        du = uv[j, 0] - uk
+                        dv = uv[j, 1] - vk
+                        mj = uv[j, 2]
+                        wx = half_gx[p]
+                        wy = half_gy[p]
+                        gxx += mj * (du * wx)
+                        gxy += mj * (du * wy)
+                        gyx += mj * (dv * wx)
+                        gyy += mj * (dv * wy)
+                    gxx = (gxx + uv[k, 3]) * inv_m
+                    gxy = (gxy + uv[k, 4]) * inv_m
+                    gyx = (gyx + uv[k, 5]) * inv_m
+                    gyy = (gyy + uv[k, 6]) * inv_m
+                    uv[k, 6] = 0.0
+                    c11 = correction[k, 0]
+                    c12 = correction[k, 1]
+                    c21 = correction[k, 2]
+                    c22 = correction[k, 3]
+                    gxx, gxy, gyx, gyy = (gxx * c11 + gxy * c21, gxx * c12 + gxy * c22,
+                                          gyx * c11 + gyy * c21, gyx * c12 + gyy * c22)
+                else:
+                    # the symmetric part only (the stress law reads e11, e22, e12): e_xy
+                    # holds du/dy + dv/dx
+                    exx = 0.0
+                    eyy = 0.0
+                    exy = 0.0
+                    for p in range(start[k], split[k]):
+                        j = half_nb[p]
+                        du = uv[j, 0] - uk
+                        dv = uv[j, 1] - vk
+                        mj = uv[j, 2]
+                        wx = half_gx[p]
+                        wy = half_gy[p]
+                        pxx = du * wx
+                        pyy = dv * wy
+                        pxy = du * wy + dv * wx
+                        exx += mj * pxx
+                        eyy += mj * pyy
+                        exy += mj * pxy
+                        uv[j, 3] += mk * pxx
+                        uv[j, 4] += mk * pyy
+                        uv[j, 5] += mk * pxy
+                    for p in range(split[k], start[k + 1]):
+                        j = half_nb[p]
+                        du = uv[j, 0] - uk
+                        dv = uv[j, 1] - vk
+                        mj = uv[j, 2]
+                        wx = half_gx[p]
+                        wy = half_gy[p]
+                        exx += mj * (du * wx)
+                        eyy += mj * (dv * wy)
+                        exy += mj * (du * wy + dv * wx)
+                    gxx = (exx + uv[k, 3]) * inv_m
+                    gyy = (eyy + uv[k, 4]) * inv_m
+                    gxy = 0.5 * ((exy + uv[k, 5]) * inv_m)
+                    gyx = gxy
                 if frozen[k]:
                     fixed_sq = inv_m * inv_m      # its fixed stress, as _fixed_stresses left it
                     uv[k, 3] = s11[k] * fixed_sq
                     uv[k, 4] = s22[k] * fixed_sq
                     uv[k, 5] = s12[k] * fixed_sq
                     continue
-                t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gxy, gyy, strength[k],
+                t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gyx, gyy, strength[k],
                                                              ecc_inv2, delta_min, cice_replacement)
                 if method == MEVP:
                     alpha = max(alpha_scale * math.pi * math.sqrt(zeta * zeta_factor[k]), alpha_min)
@@ -693,7 +747,7 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
         if method == EXPLICIT:
             break
     if n_inactive > 0:
-        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, False,
+        _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)
     for i in range(n_all):
         u[i] = uv[i, 0]
@@ -877,9 +931,9 @@ class ViscousPlastic:
         visit each real-real pair once per pass on symmetric half lists
         (``pseudo_iterations_half``, ``solver.half_pairs``), the same equations to rounding
         (about 1e-15 relative) with internal forces still cancelling pairwise, the same bits
-        run to run. The full lists are used regardless with gradient correction on
-        (corrected gradients are not antisymmetric), for lists that are not symmetric, and on
-        one thread (``solve_serial``). 11 % less CPU per Gaussian iteration and 3 % per
+        run to run; with or without gradient correction (it multiplies the summed gradient).
+        The full lists are used regardless for lists that are not symmetric and on one
+        thread (``solve_serial``). 9-11 % less CPU per Gaussian iteration and 2-3 % per
         Wendland one than "full" at 50,176 particles on the 2-core machine
         (docs/bench/mevp-half-lists.md).
     """
@@ -1079,7 +1133,7 @@ class ViscousPlastic:
             stats["largest_inactive_bound"] = float(bound[inactive].max()) if inactive.size else 0.0
         kernel = pseudo_iterations if threads > 1 else pseudo_iterations_serial
         lists = None
-        if self.pair_lists == "half" and not work.corrected and kernel is not pseudo_iterations_serial:
+        if self.pair_lists == "half" and kernel is not pseudo_iterations_serial:
             lists = self._half_lists(work, inactive, threads)
         on_error = code == MEVP and self.stopping == "error"
         limit = self.error_tolerance if on_error else self.tolerance
@@ -1095,7 +1149,7 @@ class ViscousPlastic:
                     code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
                     work.smoothing_length, work.floe_thickness, work.strength,
                     work.s11, work.s22, work.s12,
-                    work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction,
+                    work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
                     bounds, start, split, nb, gx, gy,
                     work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
                     work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,

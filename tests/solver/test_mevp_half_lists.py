@@ -1,8 +1,8 @@
 """Symmetric half pair lists in the multi-thread mEVP kernel (solver.half_pairs,
 solver.rheology.viscous_plastic.pseudo_iterations_half) against the full lists
 (ViscousPlastic.pair_lists = "full"): agreement to rounding, pairwise momentum
-conservation, determinism, and the fall-backs (gradient correction, lists that are not
-symmetric)."""
+conservation, determinism, with and without gradient correction, and the fall-backs (one
+thread, lists that are not symmetric)."""
 from __future__ import annotations
 
 import dataclasses
@@ -81,15 +81,18 @@ def _uses_half(monkeypatch):
     return calls
 
 
-@pytest.mark.parametrize("kernel,options", [
-    ("gaussian", {}),
-    ("wendland", {}),
-    ("gaussian", {"uniform_alpha": True}),
-    ("gaussian", {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-12}),
-    ("wendland", {"method": "evp", "evp_subcycles": 40}),
+@pytest.mark.parametrize("kernel,correction,options", [
+    ("gaussian", False, {}),
+    ("wendland", False, {}),
+    ("gaussian", True, {}),
+    ("wendland", True, {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-12}),
+    ("gaussian", False, {"uniform_alpha": True}),
+    ("gaussian", False, {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-12}),
+    ("wendland", False, {"method": "evp", "evp_subcycles": 40}),
 ])
-def test_half_lists_match_full_lists_to_rounding(kernel, options, monkeypatch):
-    model, rheology, work = _workspace(kernel, **options)
+def test_half_lists_match_full_lists_to_rounding(kernel, correction, options, monkeypatch):
+    model, rheology, work = _workspace(kernel, correction, **options)
+    assert work.corrected == correction
     assert work.ghost_parent.size > 0
     calls = _uses_half(monkeypatch)
     done_half, half = _solve(model, rheology, work, "half")
@@ -107,10 +110,11 @@ def test_half_lists_match_full_lists_to_rounding(kernel, options, monkeypatch):
         assert np.abs(half[name][:n] - full[name][:n]).max() <= 1e-11 * scale, name
 
 
-def test_half_lists_with_frozen_particles_match_full_lists(monkeypatch):
+@pytest.mark.parametrize("correction", [False, True])
+def test_half_lists_with_frozen_particles_match_full_lists(correction, monkeypatch):
     """The active set's frozen particles: their two-sided entries towards active neighbours
     stay, the rest of their lists goes (solver.half_pairs)."""
-    model, rheology, work = _workspace("gaussian")
+    model, rheology, work = _workspace("gaussian", correction)
     params = model.params
     _, _, bound = dataclasses.replace(rheology, active_set_bound=1.0).active_set(work, 600.0, params)
     threshold = float(np.quantile(bound, 0.4))
@@ -129,8 +133,9 @@ def test_half_lists_with_frozen_particles_match_full_lists(monkeypatch):
         assert np.abs(half[name][:n] - full[name][:n]).max() <= 1e-11 * scale, name
 
 
-def test_half_lists_are_deterministic():
-    model, rheology, work = _workspace("gaussian", n_side=30)
+@pytest.mark.parametrize("correction", [False, True])
+def test_half_lists_are_deterministic(correction):
+    model, rheology, work = _workspace("gaussian", correction, n_side=30)
     runs = [_solve(model, rheology, work, "half") for _ in range(3)]
     for done, fields in runs[1:]:
         assert done == runs[0][0]
@@ -164,12 +169,12 @@ def test_internal_forces_cancel_pairwise():
             assert abs(force.sum()) <= 1e-15 * n * np.abs(force).max(), (pair_lists, name, force.sum())
 
 
-def test_gradient_correction_takes_the_full_lists(monkeypatch):
+def test_serial_path_keeps_the_full_lists(monkeypatch):
+    """One thread: ``solve_serial`` (the full lists), the same bits as pair_lists = "full"."""
     model, rheology, work = _workspace("wendland", correction=True)
-    assert work.corrected
     calls = _uses_half(monkeypatch)
-    done_half, half = _solve(model, rheology, work, "half")
-    done_full, full = _solve(model, rheology, work, "full")
+    done_half, half = _solve(model, rheology, work, "half", threads=1)
+    done_full, full = _solve(model, rheology, work, "full", threads=1)
     assert not calls
     assert done_half == done_full
     for name in FIELDS:
