@@ -184,6 +184,7 @@ class ForecastModel:
         #: (x, y, lon, lat, angle or None) of the last positions computed (:meth:`positions`)
         self._where = None
         self._trig = None        # (angle array, alive mask or None when all alive, cos, sin)
+        self._forcing_block = None   # (forcing, its (6, n) block, the block's rows) of dynamics_forcing
         self._saved: dict[str, np.ndarray] = {}
         self._save_pairs = None  # (name, state array, buffer) of the last _save_state
         self._before = None      # (fast?, concentration, floe thickness) before the step (_before_step)
@@ -244,10 +245,24 @@ class ForecastModel:
             cos, sin = self._trigonometry(angle, alive, every)
             _rotate_onto_axes(alive, cos, sin, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in
                                                  (wind[WIND[0]], wind[WIND[1]], u_w, v_w, dudt, dvdt)), out)
-        forcing = DynamicsForcing(*out)
+        rows = tuple(out)
+        forcing = DynamicsForcing(*rows)
+        self._forcing_block = (forcing, out, rows)
         if self.ssh_tilt:
             forcing.ssh_grad_x, forcing.ssh_grad_y = self.ssh_gradient(when)
         return forcing
+
+    def _block_of(self, forcing: DynamicsForcing):
+        """The (6, n) array whose rows are ``forcing``'s six arrays when ``dynamics_forcing``
+        built it and they are still those rows (the solver then reads the block), else None."""
+        kept = self._forcing_block
+        if kept is None or kept[0] is not forcing:
+            return None
+        rows = kept[2]
+        if (forcing.u_air is rows[0] and forcing.v_air is rows[1] and forcing.u_water is rows[2]
+                and forcing.v_water is rows[3] and forcing.dudt_water is rows[4] and forcing.dvdt_water is rows[5]):
+            return kept[1]
+        return None
 
     def _trigonometry(self, angle, alive, every: bool):
         """cos and sin of ``angle`` at the alive particles, kept while the same angle array
@@ -426,7 +441,7 @@ class ForecastModel:
         st.lat[:] = lat
         forcing = self.dynamics_forcing(self.time_at(start + 0.5 * dt), lon, lat, self._angle)
         try:
-            return dynamics.step(st, forcing, dt)
+            return dynamics.step(st, forcing, dt, block=self._block_of(forcing))
         except SolverError as exc:
             raise UnstableConfiguration(f"dynamics step {iteration + 1} at "
                                         f"{(start + dt) / 3600.0:.2f} h: {exc}") from None

@@ -20,9 +20,11 @@ lists does 1-4 in two fused numba passes instead (``solver.free_drift_fast``), a
 from __future__ import annotations
 
 import math
+import operator
 
 import numba
 import numpy as np
+from numba.np.ufunc import parallel as _numba_parallel
 
 from .boundaries import PUSH_PASSES, Boundaries
 from .boundaries_raster import LandRaster
@@ -38,7 +40,7 @@ from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_gh
                          first_bad_alive, forcing_terms, gather_alive, gather_finite, load_velocity_stress,
                          rebuild_small, scatter_smoothing_length, scatter_step, search_cell_length)
 from .sph import pair_gradients_fused
-from .state import ParticleState
+from .state import ARRAY_NAMES, ParticleState
 from .workspace import Workspace
 
 SMOOTHING_PASSES = 2    # fixed-point passes of the smoothing length at a skin-list rebuild
@@ -57,6 +59,28 @@ FORCING_FIELDS = ("u_air", "v_air", "u_water", "v_water", "dudt_water", "dvdt_wa
 # the model keeps; larger sets search in two passes
 ROW_SCRATCH_BYTES = 64 * 2 ** 20
 _NO_NEIGHBOURS = np.zeros(0, np.int32)
+# the state's arrays in one C call each (declaration order; the finite and positive ones)
+_STATE_ARRAYS = operator.attrgetter(*ARRAY_NAMES)
+_FINITE_ARRAYS = operator.attrgetter(*FINITE_FIELDS)
+_POSITIVE_ARRAYS = operator.attrgetter(*POSITIVE_FIELDS)
+_THREADS: tuple | None = None
+
+
+def _thread_accessors() -> tuple:
+    """(get, set) of numba's thread count for the calling thread. numba's public
+    get_num_threads/set_num_threads start the pool and validate on every call (about
+    3 us for the get, set, set of a step); once the pool is up the accessors they
+    wrap do the same, so those are used where this numba has them."""
+    global _THREADS
+    if _THREADS is None:
+        numba.get_num_threads()      # starts the pool, which binds the accessors
+        get = getattr(_numba_parallel, "_get_num_threads", None)
+        put = getattr(_numba_parallel, "_set_num_threads", None)
+        if callable(get) and callable(put) and get() == numba.get_num_threads():
+            _THREADS = (get, put)
+        else:
+            _THREADS = (numba.get_num_threads, numba.set_num_threads)
+    return _THREADS
 
 
 def _kept(pool: dict, name: str, size: int) -> np.ndarray:
@@ -151,12 +175,16 @@ class DynamicsModel:
         self.derived_interval = int(derived_interval)
         self._steps_since_refresh = 0
         self._cache: dict | None = None
+        # (the state's arrays, the finite ones, the positive ones, whether compiled) as last
+        # found of shape (n,) by ``_check_state``: checked again when any is replaced
+        self._checked_arrays: tuple | None = None
         # the pair arrays of the large-set rebuild (neighbours, dw, mdw, correction) in two
         # sets used in turn, kept from step to step: the latest workspace stays intact
         # while the next is built, and no rebuild pays the page faults of fresh arrays
         self._pair_pools: tuple[dict, dict] = ({}, {})
         self._pool_turn = 0
         self._row_scratch = _NO_NEIGHBOURS
+        self._block: np.ndarray | None = None    # the forcing block of the step under way
         # rms velocity increment (m/s) of each pseudo-iteration of the last substep
         self.last_residual_history = np.zeros(0)
 
@@ -173,13 +201,23 @@ class DynamicsModel:
         self._cache = None
 
     def _check_state(self, state: ParticleState) -> None:
-        n = state.n
-        for name, arr in state.arrays().items():
-            if arr.shape != (n,):
-                raise StateError(f"ParticleState.{name} has shape {arr.shape}, expected ({n},)")
-        finite = tuple(getattr(state, name) for name in FINITE_FIELDS)
-        positive = tuple(getattr(state, name) for name in POSITIVE_FIELDS)
-        if state.alive.dtype == np.bool_ and all(a.dtype == np.float64 for a in finite + positive):
+        """Every array (n,), and the FINITE_FIELDS finite and POSITIVE_FIELDS > 0 at alive
+        particles; StateError naming the first bad one. The shapes are checked when the
+        state's arrays are not the very objects last found good (a replaced array is
+        checked again); the values every call."""
+        arrays = _STATE_ARRAYS(state)
+        kept = self._checked_arrays
+        if kept is None or not all(map(operator.is_, arrays, kept[0])):
+            n = state.n
+            for name, arr in zip(ARRAY_NAMES, arrays):
+                if arr.shape != (n,):
+                    raise StateError(f"ParticleState.{name} has shape {arr.shape}, expected ({n},)")
+            finite = _FINITE_ARRAYS(state)
+            positive = _POSITIVE_ARRAYS(state)
+            compiled = state.alive.dtype == np.bool_ and all(a.dtype == np.float64 for a in finite + positive)
+            kept = self._checked_arrays = (arrays, finite, positive, compiled)
+        _, finite, positive, compiled = kept
+        if compiled:
             bad_finite, bad_positive = first_bad_alive(state.alive, finite, positive)
         else:
             alive = state.alive.astype(bool)
@@ -302,14 +340,15 @@ class DynamicsModel:
                                                                    self.kind)
         return l_new, again, 0.5 * l_min
 
-    def _prepare(self, state: ParticleState, gradients: bool = True) -> Workspace:
+    def _prepare(self, state: ParticleState, gradients: bool = True, raster=None) -> Workspace:
         """Working arrays at the current positions (from the cache when still valid).
         gradients False: the large-set rebuild may leave the pair kernel gradients,
         correction matrices and mass-weighted gradients to the next call that asks for
         them at the same positions (the rebuild at the end of a step: when the state
         changes before the next step, as at a column step or a free-drift step, they
         are never needed). They are computed from the workspace's own arrays, so the
-        same bits whenever they are computed."""
+        same bits whenever they are computed. ``raster``: what ``_small_raster`` returned
+        for this state, when the caller has it (else it is asked again)."""
         if self._cache_valid(state):
             work = self._cache["work"]
             if gradients and self._cache.get("deferred") is not None:
@@ -320,7 +359,7 @@ class DynamicsModel:
             return reused
         self._steps_since_refresh = 0
         p = self.params
-        fused = self._rebuild_small(state)
+        fused = self._rebuild_small(state, raster)
         if fused is not None:
             return fused
         idx = np.flatnonzero(state.alive)
@@ -474,12 +513,13 @@ class DynamicsModel:
             return coast.raster_args()
         return _NO_RASTER
 
-    def _rebuild_small(self, state: ParticleState) -> Workspace | None:
+    def _rebuild_small(self, state: ParticleState, raster=None) -> Workspace | None:
         """The workspace rebuild in one compiled call (``small_sets.rebuild_small``) for a
         small set (serial kernels) without walls or Verlet skin and with float64 state
         arrays; the same result to the bit as the general path below it. None where it
-        does not apply."""
-        raster = self._small_raster(state)
+        does not apply. ``raster``: ``_small_raster(state)`` when the caller has it."""
+        if raster is None:
+            raster = self._small_raster(state)
         if raster is None:
             return None
         fields = (state.x, state.y, state.smoothing_length, state.mass, state.floe_thickness, state.mass_density,
@@ -649,27 +689,35 @@ class DynamicsModel:
         work.by[:] = by
         work.coriolis[:] = coriolis
 
-    def step(self, state: ParticleState, forcing: DynamicsForcing, dt: float) -> StepDiagnostics:
+    def step(self, state: ParticleState, forcing: DynamicsForcing, dt: float,
+             block: np.ndarray | None = None) -> StepDiagnostics:
         """Advance ``state`` in place by dt seconds; returns the step's diagnostics.
 
         ``forcing`` is sampled at the middle of the step, t + dt/2, which makes the
         tilt, Coriolis and drag terms centred (second order). The implicit water drag
         acts on V^{n+1}, so it uses the current at the end of the step,
         U_w + (dt/2) dU_w/dt. Forcing sampled at the start of the step still works,
-        at first order. Raises UnstableError if the velocity becomes non-finite,
-        StateError for inconsistent arrays and ValueError for a bad dt.
+        at first order. ``block``: optionally the six FORCING_FIELDS arrays of
+        ``forcing`` as the rows of one C-contiguous float64 (6, n) array (the rows are
+        ``forcing``'s arrays: the caller built ``forcing`` from them), read instead of
+        gathering them one by one; one of another shape or type is ignored. Raises
+        UnstableError if the velocity becomes non-finite, StateError for inconsistent
+        arrays and ValueError for a bad dt.
         """
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        threads = numba.get_num_threads()
-        serial = state.n_alive < self.parallel_threshold and threads > 1
+        self._block = block
+        get_threads, set_threads = _THREADS or _thread_accessors()
+        threads = get_threads()
+        serial = threads > 1 and state.n_alive < self.parallel_threshold
         if serial:
-            numba.set_num_threads(1)
+            set_threads(1)
         try:
             return self._step(state, forcing, float(dt))
         finally:
+            self._block = None
             if serial:
-                numba.set_num_threads(threads)
+                set_threads(threads)
 
     def _step(self, state, forcing, dt: float) -> StepDiagnostics:
         fused = fused_free_drift_step(self, state, forcing, dt)
@@ -690,10 +738,15 @@ class DynamicsModel:
         fill_totals(diag, state, sub_dt)
         return diag
 
-    def _forcing_arrays(self, state, forcing: DynamicsForcing) -> tuple:
+    def _forcing_arrays(self, state, forcing: DynamicsForcing):
         """The six forcing arrays (FORCING_FIELDS) as contiguous float64, each checked to
-        have the state's shape (n,)."""
+        have the state's shape (n,): the step's ``block`` when it is a C-contiguous float64
+        (6, n) array (its rows are those arrays), else a tuple of them."""
         n = state.n
+        block = self._block
+        if (block is not None and isinstance(block, np.ndarray) and block.shape == (len(FORCING_FIELDS), n)
+                and block.dtype == np.float64 and block.flags.c_contiguous):
+            return block
         arrays = []
         for name in FORCING_FIELDS:
             arr = getattr(forcing, name)
@@ -746,28 +799,31 @@ class DynamicsModel:
         if not finite:
             raise UnstableError(f"non-finite ice velocity after a {dt:g} s step with rheology "
                                 f"{self.rheology.name!r}; reduce dt or use method 'mevp'")
-        self._end_substep(state, diag, work, idx, leaving)
+        # the raster still applies to the state unless particles are retired here
+        self._end_substep(state, diag, work, idx, leaving, raster)
 
-    def _end_substep(self, state, diag: StepDiagnostics, work, idx, leaving) -> None:
+    def _end_substep(self, state, diag: StepDiagnostics, work, idx, leaving, raster=None) -> None:
         """After a substep's positions are in the state: retire the particles ``idx[leaving]``
         (past the open boundary), rebuild the workspace at the new positions and update
-        the smoothing lengths from its density (seed eq. 10)."""
+        the smoothing lengths from its density (seed eq. 10). ``raster``: the substep's
+        ``_small_raster``, reused when no particle is retired."""
         diag.neighbour_count = float(work.neighbours.shape[0] / work.n_real)
         if leaving.any():
+            raster = None
             gone = idx[leaving]
             state.alive[gone] = False
             diag.retired_count += int(gone.size)
             diag.retired_mass += float(state.mass[gone].sum())
-        new_work = self._prepare(state, gradients=False)    # the density now, the gradients when used
+        new_work = self._prepare(state, gradients=False, raster=raster)   # the density now, gradients when used
         self._update_smoothing_length(state, self._cache["index"], new_work.mass_density[:new_work.n_real])
 
     def _substep(self, state, forcing, dt, diag: StepDiagnostics):
-        work = self._prepare(state)
+        raster = self._small_raster(state)     # None without alive particles
+        work = self._prepare(state, raster=raster)
         idx = self._cache["index"]
         n = work.n_real
         if n == 0:
             return
-        raster = self._small_raster(state)
         if raster is not None and self.params.tilt != "ssh":
             self._substep_small(state, forcing, dt, diag, work, idx, raster)
             return

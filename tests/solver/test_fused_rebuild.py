@@ -28,7 +28,7 @@ def _model(rheology, coast, corrected, fused=True):
     model = DynamicsModel(IceParams(), make_rheology(rheology), gradient_correction=corrected,
                           land=_coast() if coast else None)
     if not fused:
-        model._rebuild_small = lambda state: None       # the general path only
+        model._rebuild_small = lambda state, raster=None: None       # the general path only
     return model
 
 
@@ -66,7 +66,7 @@ def test_fused_rebuild_is_the_general_path_to_the_bit(rheology, coast, corrected
     states = [_state(), _state()]
     calls = []
     original = fused._rebuild_small
-    fused._rebuild_small = lambda state: calls.append(1) or original(state)
+    fused._rebuild_small = lambda state, raster=None: calls.append(1) or original(state, raster)
     for model, state in zip((fused, general), states):
         model.initialise(state)
         model._cache = None
