@@ -808,7 +808,7 @@ class DynamicsModel:
         the smoothing lengths from its density (seed eq. 10). ``raster``: the substep's
         ``_small_raster``, reused when no particle is retired."""
         diag.neighbour_count = float(work.neighbours.shape[0] / work.n_real)
-        if leaving.any():
+        if np.count_nonzero(leaving):
             raster = None
             gone = idx[leaving]
             state.alive[gone] = False
