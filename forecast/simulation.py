@@ -26,6 +26,7 @@ iterations, then as substeps.
 """
 from __future__ import annotations
 
+import math
 import time as wallclock
 from collections import Counter
 from dataclasses import dataclass, field, fields, replace
@@ -170,6 +171,7 @@ class ForecastModel:
         self.dynamics = dynamics
         self.thermo = thermo
         self.start = np.datetime64(start, "ms")
+        self._start_ms = None    # (start, its milliseconds since the epoch) for time_at
         self.thermo_every = thermo_every
         self.thermo_dt = thermo_dt
         self.fill_missing = fill_missing
@@ -222,7 +224,17 @@ class ForecastModel:
         return self.projection.vector_rotation(lon, lat)
 
     def time_at(self, seconds: float) -> np.datetime64:
-        return self.start + np.timedelta64(int(round(seconds * 1000.0)), "ms")
+        ms = int(round(seconds * 1000.0))
+        start = self.start
+        kept = self._start_ms
+        if kept is None or kept[0] is not start:
+            whole = (isinstance(start, np.datetime64) and start.dtype == np.dtype("datetime64[ms]")
+                     and not np.isnat(start))
+            kept = self._start_ms = (start, int(start.astype(np.int64)) if whole else None)
+        if kept[1] is None:
+            return start + np.timedelta64(ms, "ms")
+        # the same datetime64[ms] as start + timedelta64(ms), made from its integer (a fifth of the cost)
+        return np.datetime64(kept[1] + ms, "ms")
 
     # ------------------------------------------------------------- forcing
     def dynamics_forcing(self, when: np.datetime64, lon, lat, angle) -> DynamicsForcing:
@@ -481,12 +493,12 @@ class ForecastModel:
         book.solver_iterations += iterations
         book.max_solver_iterations = max(book.max_solver_iterations, iterations)
         residual = getattr(diag, "residual", None)
-        if residual is not None and np.isfinite(residual):
+        if residual is not None and math.isfinite(residual):
             book.max_residual = max(book.max_residual, float(residual))
         book.mevp_active_particle_steps += int(getattr(diag, "mevp_active", 0) or 0)
         book.mevp_inactive_particle_steps += int(getattr(diag, "mevp_inactive", 0) or 0)
         cfl = getattr(diag, "cfl", None)
-        if cfl is not None and np.isfinite(cfl):
+        if cfl is not None and math.isfinite(cfl):
             book.max_cfl = max(book.max_cfl, float(cfl))
         for message in getattr(diag, "warnings", ()) or ():
             book.warn(str(message))
