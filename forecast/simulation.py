@@ -26,6 +26,7 @@ iterations, then as substeps.
 """
 from __future__ import annotations
 
+import math
 import time as wallclock
 from collections import Counter
 from dataclasses import dataclass, field, fields, replace
@@ -170,6 +171,7 @@ class ForecastModel:
         self.dynamics = dynamics
         self.thermo = thermo
         self.start = np.datetime64(start, "ms")
+        self._start_ms = None    # (start, its milliseconds since the epoch) for time_at
         self.thermo_every = thermo_every
         self.thermo_dt = thermo_dt
         self.fill_missing = fill_missing
@@ -184,6 +186,7 @@ class ForecastModel:
         #: (x, y, lon, lat, angle or None) of the last positions computed (:meth:`positions`)
         self._where = None
         self._trig = None        # (angle array, alive mask or None when all alive, cos, sin)
+        self._forcing_block = None   # (forcing, its (6, n) block, the block's rows) of dynamics_forcing
         self._saved: dict[str, np.ndarray] = {}
         self._save_pairs = None  # (name, state array, buffer) of the last _save_state
         self._before = None      # (fast?, concentration, floe thickness) before the step (_before_step)
@@ -221,7 +224,17 @@ class ForecastModel:
         return self.projection.vector_rotation(lon, lat)
 
     def time_at(self, seconds: float) -> np.datetime64:
-        return self.start + np.timedelta64(int(round(seconds * 1000.0)), "ms")
+        ms = int(round(seconds * 1000.0))
+        start = self.start
+        kept = self._start_ms
+        if kept is None or kept[0] is not start:
+            whole = (isinstance(start, np.datetime64) and start.dtype == np.dtype("datetime64[ms]")
+                     and not np.isnat(start))
+            kept = self._start_ms = (start, int(start.astype(np.int64)) if whole else None)
+        if kept[1] is None:
+            return start + np.timedelta64(ms, "ms")
+        # the same datetime64[ms] as start + timedelta64(ms), made from its integer (a fifth of the cost)
+        return np.datetime64(kept[1] + ms, "ms")
 
     # ------------------------------------------------------------- forcing
     def dynamics_forcing(self, when: np.datetime64, lon, lat, angle) -> DynamicsForcing:
@@ -244,10 +257,24 @@ class ForecastModel:
             cos, sin = self._trigonometry(angle, alive, every)
             _rotate_onto_axes(alive, cos, sin, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in
                                                  (wind[WIND[0]], wind[WIND[1]], u_w, v_w, dudt, dvdt)), out)
-        forcing = DynamicsForcing(*out)
+        rows = tuple(out)
+        forcing = DynamicsForcing(*rows)
+        self._forcing_block = (forcing, out, rows)
         if self.ssh_tilt:
             forcing.ssh_grad_x, forcing.ssh_grad_y = self.ssh_gradient(when)
         return forcing
+
+    def _block_of(self, forcing: DynamicsForcing):
+        """The (6, n) array whose rows are ``forcing``'s six arrays when ``dynamics_forcing``
+        built it and they are still those rows (the solver then reads the block), else None."""
+        kept = self._forcing_block
+        if kept is None or kept[0] is not forcing:
+            return None
+        rows = kept[2]
+        if (forcing.u_air is rows[0] and forcing.v_air is rows[1] and forcing.u_water is rows[2]
+                and forcing.v_water is rows[3] and forcing.dudt_water is rows[4] and forcing.dvdt_water is rows[5]):
+            return kept[1]
+        return None
 
     def _trigonometry(self, angle, alive, every: bool):
         """cos and sin of ``angle`` at the alive particles, kept while the same angle array
@@ -426,7 +453,7 @@ class ForecastModel:
         st.lat[:] = lat
         forcing = self.dynamics_forcing(self.time_at(start + 0.5 * dt), lon, lat, self._angle)
         try:
-            return dynamics.step(st, forcing, dt)
+            return dynamics.step(st, forcing, dt, block=self._block_of(forcing))
         except SolverError as exc:
             raise UnstableConfiguration(f"dynamics step {iteration + 1} at "
                                         f"{(start + dt) / 3600.0:.2f} h: {exc}") from None
@@ -466,12 +493,12 @@ class ForecastModel:
         book.solver_iterations += iterations
         book.max_solver_iterations = max(book.max_solver_iterations, iterations)
         residual = getattr(diag, "residual", None)
-        if residual is not None and np.isfinite(residual):
+        if residual is not None and math.isfinite(residual):
             book.max_residual = max(book.max_residual, float(residual))
         book.mevp_active_particle_steps += int(getattr(diag, "mevp_active", 0) or 0)
         book.mevp_inactive_particle_steps += int(getattr(diag, "mevp_inactive", 0) or 0)
         cfl = getattr(diag, "cfl", None)
-        if cfl is not None and np.isfinite(cfl):
+        if cfl is not None and math.isfinite(cfl):
             book.max_cfl = max(book.max_cfl, float(cfl))
         for message in getattr(diag, "warnings", ()) or ():
             book.warn(str(message))
