@@ -7,7 +7,9 @@ memory bandwidth of this machine, and the throughput floor they imply.
     with wall time, process CPU time (all threads) and the load average;
   * the split of one iteration: the same solve with empty neighbour lists gives the
     per-particle part (stress law, alpha, velocity update), the rest is the two pair
-    sums (strain rate, seed eq. 15; stress divergence, seed eq. 13);
+    sums (strain rate, seed eq. 15; stress divergence, seed eq. 13); with the active set
+    off (``iteration_split``), on one thread (``solve_serial``) and on two threads with
+    the half and the full pair lists;
   * one pass of the strain-rate pair sum alone with float64 and with float32 pair
     gradients, and a pass that only streams the lists (index and both gradients,
     no gathers): the measured cost of the pair traffic itself;
@@ -16,6 +18,7 @@ Results go to docs/bench/mevp.md.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numba
@@ -127,6 +130,38 @@ def _best_cpu(fn, *args, repeats: int = 15) -> float:
     return best
 
 
+def iteration_split(model, rheology, work, iterations: int, repeats: int, threads: int) -> dict:
+    """CPU per iteration of the solve and of the same solve with empty neighbour lists (the
+    per-particle part: stress law, alpha, velocity update; the rest is the pair sums), on
+    ``threads`` threads, best of ``repeats``. The active set is off for both
+    (``active_set_bound = 0``): with empty lists every particle's bound is zero and the
+    active set would leave them all at free drift, so the per-particle part would not be
+    measured. ``ns_per_pair_visit`` divides by 2 x the full-list entries whatever the lists."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    rheology = dataclasses.replace(rheology, active_set_bound=0.0)
+    n = work.n_real
+    pairs = work.neighbours.size
+    rheology.solve(work, 60.0, model.params)          # compiles what this thread count runs
+    _, full = _timed_solves(model, rheology, work, repeats)
+    offsets = work.offsets
+    work.offsets = np.zeros_like(offsets)
+    try:
+        _, particle_part = _timed_solves(model, rheology, work, repeats)
+    finally:
+        work.offsets = offsets
+        numba.set_num_threads(before)
+    per_iteration = full / iterations
+    particle = particle_part / iterations
+    return {
+        "cpu_ms_per_iteration": round(per_iteration * 1e3, 3),
+        "per_particle_part_ms": round(particle * 1e3, 3),
+        "ns_per_particle": round(particle / n * 1e9, 1),
+        "ns_per_pair_visit": round((per_iteration - particle) / (2 * pairs) * 1e9, 2),
+        "load_average": _load(),
+    }
+
+
 def kernel_profile(kernel: str, iterations: int, repeats: int) -> dict:
     model, rheology, work = _workspace(kernel, iterations)
     n = work.n_real
@@ -142,21 +177,10 @@ def kernel_profile(kernel: str, iterations: int, repeats: int) -> dict:
             "M_per_wall_s": round(n * iterations / wall / 1e6, 2),
             "M_per_2_cpu_s": round(2 * n * iterations / cpu / 1e6, 2),
         }
-    numba.set_num_threads(1)
-    _, full = _timed_solves(model, rheology, work, repeats)
-    offsets = work.offsets
-    work.offsets = np.zeros_like(offsets)
-    _, particle_part = _timed_solves(model, rheology, work, repeats)
-    work.offsets = offsets
-    per_iteration = full / iterations
-    particle = particle_part / iterations
-    out["one_thread_split"] = {
-        "cpu_ms_per_iteration": round(per_iteration * 1e3, 3),
-        "per_particle_part_ms": round(particle * 1e3, 3),
-        "ns_per_particle": round(particle / n * 1e9, 1),
-        "ns_per_pair_visit": round((per_iteration - particle) / (2 * pairs) * 1e9, 2),
-        "load_average": _load(),
-    }
+    out["one_thread_split"] = iteration_split(model, rheology, work, iterations, repeats, threads=1)
+    for lists in ("half", "full"):
+        out[f"two_thread_split_{lists}"] = iteration_split(model, dataclasses.replace(rheology, pair_lists=lists),
+                                                           work, iterations, repeats, threads=2)
     strain_pass, list_stream = _lazy_kernels()
     rng = np.random.default_rng(1)
     uv = rng.normal(size=(work.u.size, 2))
