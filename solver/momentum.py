@@ -83,6 +83,38 @@ def semi_implicit_velocity(uk, vk, u_anchor, v_anchor, u_old, v_old, ax, ay, bx,
     return (diag * rhs_x + off * rhs_y) * inv, (diag * rhs_y - off * rhs_x) * inv
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def semi_implicit_velocity_fixed(uk, vk, ax, ay, rhs_x0, rhs_y0, u_water, v_water, drag_factor, half_f,
+                                 water_x, water_y, cos_turn, sin_turn, beta, gamma, dt):
+    """``semi_implicit_velocity`` with the parts that are fixed over a step precomputed
+    (``semi_implicit_constants``); the same update to rounding (the sums are regrouped).
+    Returns (u', v') in m/s."""
+    du = u_water - uk
+    dv = v_water - vk
+    drag = drag_factor * math.sqrt(du * du + dv * dv)
+    diag = beta + gamma + drag * cos_turn
+    off = drag * sin_turn + half_f
+    rhs_x = beta * uk + dt * ax + rhs_x0 + drag * water_x
+    rhs_y = beta * vk + dt * ay + rhs_y0 + drag * water_y
+    inv = 1.0 / (diag * diag + off * off)
+    return (diag * rhs_x + off * rhs_y) * inv, (diag * rhs_y - off * rhs_x) * inv
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def semi_implicit_constants(u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness, coriolis,
+                            cos_turn, sin_turn, gamma, dt):
+    """The step's fixed parts of ``semi_implicit_velocity`` for one particle, anchored at
+    V^n = (u_old, v_old) (mEVP, explicit; for EVP, whose Coriolis term is at V^p and
+    gamma = 0, the caller passes zeros and adds half_f (v^p, -u^p)): (rhs_x0, rhs_y0, drag_factor,
+    half_f, water_x, water_y) with drag_factor = dt rho_w C_w / (rho_i h) (1/(m/s)),
+    half_f = dt f / 2, (water_x, water_y) = R(theta_w) U_w and
+    rhs0 = gamma V^n + dt b + half_f (v_old, -u_old)."""
+    half_f = 0.5 * dt * coriolis
+    return (gamma * u_old + dt * bx + half_f * v_old, gamma * v_old + dt * by - half_f * u_old,
+            dt * water_coefficient / floe_thickness, half_f,
+            cos_turn * u_water - sin_turn * v_water, sin_turn * u_water + cos_turn * v_water)
+
+
 #: Newton steps at most for the free-drift drag speed (converges in 3-6 from the start below)
 FREE_DRIFT_NEWTON_STEPS = 30
 #: relative change of the drag speed at which the Newton iteration stops (near rounding)

@@ -33,7 +33,8 @@ from numba import njit, prange
 
 from ..errors import UnstableError
 from ..half_pairs import build_half_pairs, chunk_bounds
-from ..momentum import FREE_DRIFT_FASTMATH, free_drift_velocity, semi_implicit_velocity
+from ..momentum import (FREE_DRIFT_FASTMATH, free_drift_velocity, semi_implicit_constants, semi_implicit_velocity,
+                        semi_implicit_velocity_fixed)
 from ..serial import serial_twin
 from ..sph import PAIR_SUM_FASTMATH, stress_divergence_weighted, velocity_gradient_weighted
 from ..workspace import Workspace
@@ -430,6 +431,51 @@ def _fixed_stresses(index, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, c
         _relax_stress(k, t11, t22, t12, 1.0, inv_density[k], s11, s22, s12, q)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _mevp_stress(gxx, gxy, gyx, gyy, strength, scale, inv_scale, ecc_inv2, delta_min, cice_replacement,
+                 alpha_min, inv_alpha_min):
+    """``viscous_plastic_stress`` and the mEVP alpha = max(c~ pi sqrt(c zeta dt / (M l^2)),
+    alpha_min) with its reciprocal, from scale = c~ pi sqrt(c dt P / (2 M l^2)) and
+    inv_scale = 1 / scale: with D = max(Delta, Delta_min), alpha = max(scale sqrt(D) / D,
+    alpha_min) and 1 / alpha = min(sqrt(D) / scale, 1 / alpha_min), so one division (1/D)
+    serves zeta, the replacement pressure and both. The same values to rounding.
+    Returns (sigma11, sigma22, sigma12, alpha, 1 / alpha)."""
+    e11 = gxx
+    e22 = gyy
+    e12 = 0.5 * (gxy + gyx)
+    delta_sq = ((e11 * e11 + e22 * e22) * (1.0 + ecc_inv2) + 4.0 * ecc_inv2 * e12 * e12
+                + 2.0 * e11 * e22 * (1.0 - ecc_inv2))
+    delta = math.sqrt(max(delta_sq, 0.0))
+    capped = max(delta, delta_min)
+    inv_capped = 1.0 / capped
+    root = math.sqrt(capped)
+    zeta = 0.5 * strength * inv_capped
+    eta = zeta * ecc_inv2
+    if cice_replacement:
+        replacement = strength * delta * inv_capped
+    else:
+        replacement = strength
+    trace = (zeta - eta) * (e11 + e22) - 0.5 * replacement
+    alpha = max(scale * root * inv_capped, alpha_min)
+    inv_alpha = min(root * inv_scale, inv_alpha_min)
+    return 2.0 * eta * e11 + trace, 2.0 * eta * e22 + trace, 2.0 * eta * e12, alpha, inv_alpha
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _relax_row(k, t11, t22, t12, inv_alpha, inv_density, pp, uv):
+    """``_relax_stress`` on the rows of ``pseudo_iterations_half``: sigma in pp[k, 0:3], q in uv[k, 3:6]."""
+    n11 = pp[k, 0] + (t11 - pp[k, 0]) * inv_alpha
+    n22 = pp[k, 1] + (t22 - pp[k, 1]) * inv_alpha
+    n12 = pp[k, 2] + (t12 - pp[k, 2]) * inv_alpha
+    pp[k, 0] = n11
+    pp[k, 1] = n22
+    pp[k, 2] = n12
+    inv_sq = inv_density * inv_density
+    uv[k, 3] = n11 * inv_sq
+    uv[k, 4] = n22 * inv_sq
+    uv[k, 5] = n12 * inv_sq
+
+
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_density, smoothing_length,
                            floe_thickness, strength, s11, s22, s12,
@@ -489,21 +535,60 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
     else:
         sub_dt = dt
     inv_density = np.empty(n_all)
-    zeta_factor = np.empty(n_real)
     for k in prange(n_all):
         inv_density[k] = 1.0 / mass_density[k]
+    if method == EVP:
+        gamma = 0.0
+    else:
+        gamma = 1.0
+    inv_alpha_min = 1.0 / alpha_min
+    # one 128-byte row of the step's per-particle values, pp[k] = (s11, s22, s12, P, a_k, 1/a_k,
+    # 1/M, alpha | rhs_x0, rhs_y0, drag factor, dt f / 2, R(theta_w) U_w, U_w): the stress
+    # iterate and what the stress law reads (first line), the fixed parts of the velocity
+    # update (second line, ``solver.momentum.semi_implicit_constants``), so a particle's
+    # update reads two cache lines in place of 13 separate arrays. mEVP: a_k = c~ pi
+    # sqrt(c dt P_k / (2 M_k l_k^2)), so alpha_k = max(a_k / sqrt(max(Delta, Delta_min)),
+    # alpha_min); EVP: a_k = the factor of zeta in alpha.
+    pp = np.empty((n_real, 16))
     for k in prange(n_real):
         area_mass = mass_density[k] * smoothing_length[k] * smoothing_length[k]
         if method == MEVP:
-            zeta_factor[k] = stiffness * dt / area_mass
+            scale = alpha_scale * math.pi * math.sqrt(0.5 * strength[k] * (stiffness * dt / area_mass))
+            pp[k, 4] = scale
+            pp[k, 5] = 1.0 / scale if scale > 0.0 else 1e300
         else:
-            zeta_factor[k] = sub_dt / (evp_damping * area_mass)
+            pp[k, 4] = sub_dt / (evp_damping * area_mass)
+            pp[k, 5] = 0.0
+        pp[k, 0] = s11[k]
+        pp[k, 1] = s22[k]
+        pp[k, 2] = s12[k]
+        pp[k, 3] = strength[k]
+        pp[k, 6] = inv_density[k]
+        pp[k, 7] = 1.0
+        # EVP: Coriolis at V^p (added in the loop) and no anchor (gamma = 0)
+        anchor = 1.0 if method != EVP else 0.0
+        r_x, r_y, drag_factor, half_f, w_x, w_y = semi_implicit_constants(
+            anchor * u_old[k], anchor * v_old[k], bx[k], by[k], u_water[k], v_water[k], water_coefficient, floe_thickness[k],
+            coriolis[k], cos_turn, sin_turn, gamma, dt)
+        pp[k, 8] = r_x
+        pp[k, 9] = r_y
+        pp[k, 10] = drag_factor
+        pp[k, 11] = half_f
+        pp[k, 12] = w_x
+        pp[k, 13] = w_y
+        pp[k, 14] = u_water[k]
+        pp[k, 15] = v_water[k]
     if n_inactive > 0:
         _free_drift_start(inactive, uv, u_old, v_old, bx, by, u_water, v_water, water_coefficient, floe_thickness,
                           coriolis, cos_turn, sin_turn, dt, relaxation)
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
         _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)
+        for i in range(n_inactive):
+            k = inactive[i]
+            pp[k, 0] = s11[k]
+            pp[k, 1] = s22[k]
+            pp[k, 2] = s12[k]
     residual = 0.0
     estimate = 0.0
     scaled = np.zeros(n_real if stop_on_error else 0)
@@ -523,7 +608,7 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                 uk = uv[k, 0]
                 vk = uv[k, 1]
                 mk = uv[k, 2]
-                inv_m = inv_density[k]
+                inv_m = pp[k, 6]
                 if corrected:
                     # the whole gradient, times L_k after the sum (seed eq. 15 with the
                     # Bonet-Lok correction, as velocity_gradient_weighted); the fourth
@@ -612,36 +697,44 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                     gyx = gxy
                 if frozen[k]:
                     fixed_sq = inv_m * inv_m      # its fixed stress, as _fixed_stresses left it
-                    uv[k, 3] = s11[k] * fixed_sq
-                    uv[k, 4] = s22[k] * fixed_sq
-                    uv[k, 5] = s12[k] * fixed_sq
+                    uv[k, 3] = pp[k, 0] * fixed_sq
+                    uv[k, 4] = pp[k, 1] * fixed_sq
+                    uv[k, 5] = pp[k, 2] * fixed_sq
                     continue
-                t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gyx, gyy, strength[k],
-                                                             ecc_inv2, delta_min, cice_replacement)
                 if method == MEVP:
-                    alpha = max(alpha_scale * math.pi * math.sqrt(zeta * zeta_factor[k]), alpha_min)
-                elif method == EVP:
-                    alpha = 1.0 + zeta * zeta_factor[k]
+                    t11, t22, t12, alpha, inv_alpha = _mevp_stress(
+                        gxx, gxy, gyx, gyy, pp[k, 3], pp[k, 4], pp[k, 5], ecc_inv2, delta_min, cice_replacement,
+                        alpha_min, inv_alpha_min)
                 else:
-                    alpha = 1.0
-                relaxation[k] = alpha
+                    t11, t22, t12, zeta = viscous_plastic_stress(gxx, gxy, gyx, gyy, pp[k, 3],
+                                                                 ecc_inv2, delta_min, cice_replacement)
+                    if method == EVP:
+                        alpha = 1.0 + zeta * pp[k, 4]
+                    else:
+                        alpha = 1.0
+                    inv_alpha = 1.0 / alpha
+                pp[k, 7] = alpha
                 if common:
                     target11[k] = t11
                     target22[k] = t22
                     target12[k] = t12
                 else:
-                    _relax_stress(k, t11, t22, t12, 1.0 / alpha, inv_density[k], s11, s22, s12, qs)
+                    _relax_row(k, t11, t22, t12, inv_alpha, inv_m, pp, uv)
         if common:
             largest = 1.0
             for k in range(n_real):
                 if not frozen[k]:
-                    largest = max(largest, relaxation[k])
+                    largest = max(largest, pp[k, 7])
             for k in prange(n_real):
                 if frozen[k]:
                     continue
-                relaxation[k] = largest
-                _relax_stress(k, target11[k], target22[k], target12[k], 1.0 / largest, inv_density[k],
-                              s11, s22, s12, qs)
+                pp[k, 7] = largest
+                _relax_row(k, target11[k], target22[k], target12[k], 1.0 / largest, pp[k, 6], pp, uv)
+        for g_i in range(n_ghost):
+            p = ghost_parent[g_i]
+            s11[p] = pp[p, 0]
+            s22[p] = pp[p, 1]
+            s12[p] = pp[p, 2]
         mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, ghost_offset, bx, by,
                             mass_density)
         for g_i in range(n_ghost):
@@ -688,24 +781,19 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                 if frozen[k]:
                     continue
                 if method == MEVP:
-                    beta = relaxation[k]
-                    gamma = 1.0
-                    uo = u_old[k]
-                    vo = v_old[k]
+                    beta = pp[k, 7]
                 elif method == EVP:
                     beta = float(max_iterations)
-                    gamma = 0.0
-                    uo = uv[k, 0]
-                    vo = uv[k, 1]
                 else:
                     beta = 0.0
-                    gamma = 1.0
-                    uo = u_old[k]
-                    vo = v_old[k]
-                un, vn = semi_implicit_velocity(uv[k, 0], uv[k, 1], u_old[k], v_old[k], uo, vo, ax, ay,
-                                                bx[k], by[k], u_water[k], v_water[k], water_coefficient,
-                                                floe_thickness[k], coriolis[k], cos_turn, sin_turn,
-                                                beta, gamma, dt)
+                rhs_x0 = pp[k, 8]
+                rhs_y0 = pp[k, 9]
+                if method == EVP:
+                    rhs_x0 += pp[k, 11] * uv[k, 1]
+                    rhs_y0 -= pp[k, 11] * uv[k, 0]
+                un, vn = semi_implicit_velocity_fixed(uv[k, 0], uv[k, 1], ax, ay, rhs_x0, rhs_y0, pp[k, 14],
+                                                      pp[k, 15], pp[k, 10], pp[k, 11], pp[k, 12], pp[k, 13],
+                                                      cos_turn, sin_turn, beta, gamma, dt)
                 du = un - uv[k, 0]
                 dv = vn - uv[k, 1]
                 step_sq = du * du + dv * dv
@@ -746,6 +834,13 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
             break
         if method == EXPLICIT:
             break
+    for k in prange(n_real):
+        if not frozen[k]:
+            s11[k] = pp[k, 0]
+            s22[k] = pp[k, 1]
+            s12[k] = pp[k, 2]
+            if iterations > 0:
+                relaxation[k] = pp[k, 7]
     if n_inactive > 0:
         _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
                         strength, ecc_inv2, delta_min, cice_replacement, s11, s22, s12, qs)

@@ -155,11 +155,19 @@ def test_fallback_redoes_the_step_from_its_start(case):
 STALL_CAP = 2000   # long enough that the stall test, not the cap, ends the stalling solve below
 
 
-def test_no_stall_leaves_the_solve_bit_identical(case):
-    """Where E keeps falling, the stall test never fires: the c~ 0.2 solve to 1e-4 m/s
-    (321 iterations, E oscillating as it falls) gives the same iterations and bit-identical
-    fields with the default stall_window as with the test off (stall_window = 0)."""
-    options = dict(stopping="error", alpha_scale=0.2, error_tolerance=1e-4, max_iterations=STALL_CAP)
+@pytest.mark.parametrize("pair_lists,tolerance", [("full", 1e-4), ("half", 2e-4)])
+def test_no_stall_leaves_the_solve_bit_identical(case, pair_lists, tolerance):
+    """Where E keeps falling, the stall test never fires: the c~ 0.2 solve to 1e-4 m/s on the
+    full lists (321 iterations, E oscillating as it falls) gives the same iterations and
+    bit-identical fields with the default stall_window as with the test off
+    (stall_window = 0); on the half lists (two threads) to 2e-4 m/s (261 iterations).
+    At c~ 0.2 this patch's iteration amplifies rounding (1e-16 relative to 6e-4 in 200
+    iterations), so where it stops near 1e-4 m/s depends on the order of the sums: 321
+    iterations on the full lists, 363 and 422 on the half lists before and after the
+    per-particle rows of docs/bench/mevp-per-particle.md, where E then levels off
+    (m_390 = 0.97 m_340) and the stall test fires, as it should."""
+    options = dict(stopping="error", alpha_scale=0.2, error_tolerance=tolerance, max_iterations=STALL_CAP,
+                   pair_lists=pair_lists)
     w, done, _, warnings, stats, _ = _solve(case, **options)
     off, done_off, _, warnings_off, stats_off, _ = _solve(case, stall_window=0, **options)
     # the test was evaluated: at least one multiple of 10 with p - W >= min_iterations
