@@ -589,6 +589,14 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
             pp[k, 0] = s11[k]
             pp[k, 1] = s22[k]
             pp[k, 2] = s12[k]
+    # shared[k]: a one-sided entry (another range's particle, or an active particle's entry
+    # towards a frozen one) reads q_k at any time of a divergence pass
+    shared = np.zeros(n_real, np.bool_)
+    for k in range(n_real):
+        for p in range(split[k], start[k + 1]):
+            j = half_nb[p]
+            if j < n_real:
+                shared[j] = True
     residual = 0.0
     estimate = 0.0
     scaled = np.zeros(n_real if stop_on_error else 0)
@@ -600,10 +608,14 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
     for it in range(iterations):
         # stress from V^p
         for c in prange(chunks):
+            # the received-term slots start at zero: the previous divergence pass cleared
+            # those of the particles no one-sided entry reads; the others (and all of them
+            # before the first pass) are cleared here
             for k in range(bounds[c], bounds[c + 1]):
-                uv[k, 3] = 0.0
-                uv[k, 4] = 0.0
-                uv[k, 5] = 0.0
+                if shared[k] or it == 0:
+                    uv[k, 3] = 0.0
+                    uv[k, 4] = 0.0
+                    uv[k, 5] = 0.0
             for k in range(bounds[c], bounds[c + 1]):
                 uk = uv[k, 0]
                 vk = uv[k, 1]
@@ -778,6 +790,13 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                 ay += uv[k, 7]
                 uv[k, 6] = 0.0
                 uv[k, 7] = 0.0
+                if not shared[k]:
+                    # q_k is read in this pass only by k's own entries and the two-sided ones
+                    # listed under smaller indices (already visited): clear its slots for the
+                    # next strain pass while the row is in cache
+                    uv[k, 3] = 0.0
+                    uv[k, 4] = 0.0
+                    uv[k, 5] = 0.0
                 if frozen[k]:
                     continue
                 if method == MEVP:
