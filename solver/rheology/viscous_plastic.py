@@ -165,6 +165,32 @@ def stress_speed_bounds(n_real, offsets, neighbours, mdw_x, mdw_y, mass, mass_de
     return bound
 
 
+@njit(cache=True, inline="always")
+def _stop_test(method, it, residual, estimate, stop_on_error, watch, least, min_iterations, tolerance, keep,
+               n_active, check_every, scaled, frozen, stall_window, stall_factor):
+    """The stopping rules of ``pseudo_iterations`` after iteration ``it`` (0-based), shared by
+    its full- and half-list kernels: (stop, estimate). ``estimate`` is E_p untrimmed on
+    entry (stop_on_error) and the one last tested on return (trimmed every ``check_every``
+    iterations where ``keep`` < ``n_active``); ``least`` receives the running minimum of the
+    untrimmed E for the stall test when ``watch``."""
+    done = it + 1
+    if stop_on_error:
+        if watch:
+            least[it] = min(least[it - 1], estimate) if it > 0 else estimate
+        if method == MEVP and done >= min_iterations:
+            if estimate < tolerance:
+                return True, estimate
+            if keep < n_active and done % check_every == 0:
+                estimate = _trimmed_rms(scaled, frozen, n_active, keep)
+                if estimate < tolerance:
+                    return True, estimate
+            if (watch and done % check_every == 0 and done - stall_window >= min_iterations
+                    and least[it] > stall_factor * least[it - stall_window]):
+                return True, estimate
+        return False, estimate
+    return method == MEVP and done >= min_iterations and residual < tolerance, estimate
+
+
 @njit(cache=True, parallel=True, fastmath=PAIR_SUM_FASTMATH)
 def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothing_length,
                       floe_thickness, strength, s11, s22, s12,
@@ -349,21 +375,10 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             estimate = math.sqrt(sq_scaled / max(n_active, 1))
             if error_history is not None:
                 error_history[it] = estimate
-            if watch:
-                least[it] = min(least[it - 1], estimate) if it > 0 else estimate
-            if method == MEVP and done >= min_iterations:
-                if estimate < tolerance:
-                    break
-                if keep < n_active and done % check_every == 0:
-                    estimate = _trimmed_rms(scaled, frozen, n_active, keep)
-                    if estimate < tolerance:
-                        break
-                if (watch and done % check_every == 0 and done - stall_window >= min_iterations
-                        and least[it] > stall_factor * least[it - stall_window]):
-                    break
-        elif method == MEVP and done >= min_iterations and residual < tolerance:
-            break
-        if method == EXPLICIT:
+        stop, estimate = _stop_test(method, it, residual, estimate, stop_on_error, watch, least, min_iterations,
+                                    tolerance, keep, n_active, check_every, scaled, frozen, stall_window,
+                                    stall_factor)
+        if stop or method == EXPLICIT:
             break
     if n_inactive > 0:
         _fixed_stresses(inactive, uv, inv_density, offsets, neighbours, mdw_x, mdw_y, correction, corrected,
@@ -837,21 +852,10 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
             estimate = math.sqrt(sq_scaled / max(n_active, 1))
             if error_history is not None:
                 error_history[it] = estimate
-            if watch:
-                least[it] = min(least[it - 1], estimate) if it > 0 else estimate
-            if method == MEVP and done >= min_iterations:
-                if estimate < tolerance:
-                    break
-                if keep < n_active and done % check_every == 0:
-                    estimate = _trimmed_rms(scaled, frozen, n_active, keep)
-                    if estimate < tolerance:
-                        break
-                if (watch and done % check_every == 0 and done - stall_window >= min_iterations
-                        and least[it] > stall_factor * least[it - stall_window]):
-                    break
-        elif method == MEVP and done >= min_iterations and residual < tolerance:
-            break
-        if method == EXPLICIT:
+        stop, estimate = _stop_test(method, it, residual, estimate, stop_on_error, watch, least, min_iterations,
+                                    tolerance, keep, n_active, check_every, scaled, frozen, stall_window,
+                                    stall_factor)
+        if stop or method == EXPLICIT:
             break
     for k in prange(n_real):
         if not frozen[k]:
