@@ -190,7 +190,15 @@ def run_job(config: dict) -> int:
         log.exception("run failed with an internal error", extra={**extra, "status": "failed"})
         return 0
     beat.done.set()
-    jobs.finish(sf, job_id, attempt, "succeeded", message=done_message)
+    if not jobs.finish(sf, job_id, attempt, "succeeded", message=done_message):
+        # cancelled (or taken over) after the run's last check: the store keeps that status
+        # and the pool removes the folder, so the result is not a success anyone sees
+        try:
+            status = jobs.get(sf, job_id).status
+        except jobs.JobNotFound:
+            status = "removed"
+        log.info("run finished after the job became %s: result discarded", status, extra={**extra, "status": status})
+        return 0
     log.info("run succeeded", extra={**extra, "status": "succeeded"})
     return 0
 

@@ -162,7 +162,8 @@ def test_ensemble_not_a_table_refused(server):
 
 def test_cancel_a_running_ensemble(server, finished):
     client = server.client
-    answer = client.post("/v1/forecasts", json=ensemble_scene(members=4, seed=99, duration_hours=6.0))
+    # 96-h members (a few seconds each), so that the members still run when the cancel arrives
+    answer = client.post("/v1/forecasts", json=ensemble_scene(members=4, seed=99, duration_hours=96.0))
     assert answer.status_code == 202, answer.text
     forecast_id = answer.json()["id"]
     path = f"/v1/forecasts/{forecast_id}"
@@ -190,6 +191,7 @@ def test_cancel_a_running_ensemble(server, finished):
         time.sleep(0.2)
     worker_lines = [line for line in lines if '"path"' not in line]   # not the access log
     assert any("run cancelled" in line for line in lines), worker_lines[-8:]
+    assert not any("run succeeded" in line for line in lines)
     assert not any("did not stop in time" in line for line in lines)
     assert client.get(f"{path}/ensemble.json").status_code == 404
 
