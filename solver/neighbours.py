@@ -138,25 +138,31 @@ def _count(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy
 def _fill(x, y, l, n_query, kind, order, cell_start, xmin, ymin, size, ncx, ncy, offsets, neighbours):
     inv = 1.0 / size
     for k in prange(n_query):
-        xk = x[k]
-        yk = y[k]
-        lk = l[k]
-        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
-        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
-        p = offsets[k]
-        for jy in range(y_lo, y_hi + 1):
-            for jx in range(x_lo, x_hi + 1):
-                cell = jy * ncx + jx
-                for s in range(cell_start[cell], cell_start[cell + 1]):
-                    j = order[s]
-                    if j == k:
-                        continue
-                    dx = xk - x[j]
-                    dy = yk - y[j]
-                    radius = support_radius(0.5 * (lk + l[j]), kind)
-                    if dx * dx + dy * dy < radius * radius:
-                        neighbours[p] = j
-                        p += 1
+        _fill_query(k, x, y, l, kind, order, cell_start, xmin, ymin, size, inv, ncx, ncy, offsets, neighbours)
+
+
+@njit(cache=True, inline="always")
+def _fill_query(k, x, y, l, kind, order, cell_start, xmin, ymin, size, inv, ncx, ncy, offsets, neighbours):
+    """Query k's neighbours into neighbours[offsets[k]:], in cell and cell-list order."""
+    xk = x[k]
+    yk = y[k]
+    lk = l[k]
+    x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
+    y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
+    p = offsets[k]
+    for jy in range(y_lo, y_hi + 1):
+        for jx in range(x_lo, x_hi + 1):
+            cell = jy * ncx + jx
+            for s in range(cell_start[cell], cell_start[cell + 1]):
+                j = order[s]
+                if j == k:
+                    continue
+                dx = xk - x[j]
+                dy = yk - y[j]
+                radius = support_radius(0.5 * (lk + l[j]), kind)
+                if dx * dx + dy * dy < radius * radius:
+                    neighbours[p] = j
+                    p += 1
 
 
 LARGE_FACTOR = 2.0   # a smoothing length above this many times the median is "large"
@@ -367,26 +373,7 @@ def _fill_rows(x, y, l, kind, order, cell_start, xmin, ymin, size, ncx, ncy, off
     """``_fill`` for the queries ``which`` only (rows that overflowed their cap)."""
     inv = 1.0 / size
     for i in prange(which.shape[0]):
-        k = which[i]
-        xk = x[k]
-        yk = y[k]
-        lk = l[k]
-        x_lo, x_hi = cell_range(xk, size, xmin, inv, ncx)
-        y_lo, y_hi = cell_range(yk, size, ymin, inv, ncy)
-        p = offsets[k]
-        for jy in range(y_lo, y_hi + 1):
-            for jx in range(x_lo, x_hi + 1):
-                cell = jy * ncx + jx
-                for s in range(cell_start[cell], cell_start[cell + 1]):
-                    j = order[s]
-                    if j == k:
-                        continue
-                    dx = xk - x[j]
-                    dy = yk - y[j]
-                    radius = support_radius(0.5 * (lk + l[j]), kind)
-                    if dx * dx + dy * dy < radius * radius:
-                        neighbours[p] = j
-                        p += 1
+        _fill_query(which[i], x, y, l, kind, order, cell_start, xmin, ymin, size, inv, ncx, ncy, offsets, neighbours)
 
 
 ROW_CAP = 32   # slots per query of the one-pass search (Bohai 1 km: 27 neighbours on average, 6 % of rows more)

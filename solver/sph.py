@@ -87,19 +87,25 @@ def gradient_correction(x, y, mass, mass_density, n_query, offsets, neighbours, 
             b12 += weight * rx * dw_y[p]
             b21 += weight * ry * dw_x[p]
             b22 += weight * ry * dw_y[p]
-        det = b11 * b22 - b12 * b21
-        scale = b11 * b11 + b12 * b12 + b21 * b21 + b22 * b22
-        if scale > 0.0 and abs(det) > 1e-6 * scale:
-            corr[k, 0] = b22 / det
-            corr[k, 1] = -b12 / det
-            corr[k, 2] = -b21 / det
-            corr[k, 3] = b11 / det
-        else:
-            corr[k, 0] = 1.0
-            corr[k, 1] = 0.0
-            corr[k, 2] = 0.0
-            corr[k, 3] = 1.0
+        _invert_moments(k, b11, b12, b21, b22, corr)
     return corr
+
+
+@njit(cache=True, inline="always")
+def _invert_moments(k, b11, b12, b21, b22, corr):
+    """corr[k] = B^-1 of ``gradient_correction``, or I where B is close to singular."""
+    det = b11 * b22 - b12 * b21
+    scale = b11 * b11 + b12 * b12 + b21 * b21 + b22 * b22
+    if scale > 0.0 and abs(det) > 1e-6 * scale:
+        corr[k, 0] = b22 / det
+        corr[k, 1] = -b12 / det
+        corr[k, 2] = -b21 / det
+        corr[k, 3] = b11 / det
+    else:
+        corr[k, 0] = 1.0
+        corr[k, 1] = 0.0
+        corr[k, 2] = 0.0
+        corr[k, 3] = 1.0
 
 
 @njit(cache=True, parallel=True)
@@ -262,15 +268,4 @@ def pair_gradients_fused(x, y, smoothing_length, mass, mass_density, n_query, of
                 b21 += weight * ry * gx
                 b22 += weight * ry * gy
         if corrected:
-            det = b11 * b22 - b12 * b21
-            scale = b11 * b11 + b12 * b12 + b21 * b21 + b22 * b22
-            if scale > 0.0 and abs(det) > 1e-6 * scale:
-                corr[k, 0] = b22 / det
-                corr[k, 1] = -b12 / det
-                corr[k, 2] = -b21 / det
-                corr[k, 3] = b11 / det
-            else:
-                corr[k, 0] = 1.0
-                corr[k, 1] = 0.0
-                corr[k, 2] = 0.0
-                corr[k, 3] = 1.0
+            _invert_moments(k, b11, b12, b21, b22, corr)
