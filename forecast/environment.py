@@ -17,6 +17,7 @@ from forecast.interpolate import _regular_point, _wrap
 from forecast.readers.base import Reader
 from forecast.readers.names import VARIABLES
 from forecast.readers.timeaxis import format_time
+from forecast.tides import harmonic_point
 
 WATER = ("eastward_sea_water_velocity", "northward_sea_water_velocity")
 #: roles searched, in order, for a variable (readers within a role keep their given order)
@@ -278,7 +279,6 @@ def _wind_and_tides(alive, lon, lat, wind0, wind1, weight, inv_dt, wind_centre, 
     n_const = constants.shape[0] if has_tides else 0
     sampled = np.empty((n_const, n_alive))
     no_const_rates = np.empty((n_const, 0))
-    nc = n_const // 4
     k = 0
     for i in range(alive.shape[0]):
         if not alive[i]:
@@ -294,21 +294,12 @@ def _wind_and_tides(alive, lon, lat, wind0, wind1, weight, inv_dt, wind_centre, 
         if has_tides:
             _regular_point(constants, constants, 0.0, 0.0, _wrap(lon[i], tide_centre), lat[i], t_lon0, t_inv_dlon,
                            t_lat0, t_inv_dlat, sampled, no_const_rates, False, k)
-            for component in range(2):
-                base = 2 * nc * component
-                value = cos_part[0] * sampled[base, k] - sin_part[0] * sampled[base + nc, k]
-                rate = -rate_cos[0] * sampled[base, k] - rate_sin[0] * sampled[base + nc, k]
-                for c in range(1, nc):
-                    re = sampled[base + c, k]
-                    im = sampled[base + nc + c, k]
-                    value = value + (cos_part[c] * re - sin_part[c] * im)
-                    rate = rate + (-rate_cos[c] * re - rate_sin[c] * im)
-                if component == 0:
-                    u += value
-                    dudt += rate
-                else:
-                    v += value
-                    dvdt += rate
+            value, rate = harmonic_point(sampled, k, 0, cos_part, sin_part, rate_cos, rate_sin)
+            u += value
+            dudt += rate
+            value, rate = harmonic_point(sampled, k, 1, cos_part, sin_part, rate_cos, rate_sin)
+            v += value
+            dvdt += rate
         out[2, k] = u
         out[3, k] = v
         out[4, k] = dudt

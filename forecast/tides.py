@@ -345,14 +345,23 @@ def _harmonic_sums(sampled, cos_part, sin_part, rate_cos, rate_sin, out):
     nc = cos_part.size
     n = sampled.shape[1]
     for component in range(2):
-        base = 2 * nc * component
         for p in range(n):
-            value = cos_part[0] * sampled[base, p] - sin_part[0] * sampled[base + nc, p]
-            rate = -rate_cos[0] * sampled[base, p] - rate_sin[0] * sampled[base + nc, p]
-            for c in range(1, nc):
-                re = sampled[base + c, p]
-                im = sampled[base + nc + c, p]
-                value = value + (cos_part[c] * re - sin_part[c] * im)
-                rate = rate + (-rate_cos[c] * re - rate_sin[c] * im)
+            value, rate = harmonic_point(sampled, p, component, cos_part, sin_part, rate_cos, rate_sin)
             out[component, p] = value
             out[2 + component, p] = rate
+
+
+@njit(cache=True, inline="always")
+def harmonic_point(sampled, p, component, cos_part, sin_part, rate_cos, rate_sin):
+    """(value, time rate) of one velocity component (0 east, 1 north) at point ``p`` of
+    :func:`_harmonic_sums`, its constituents summed in order."""
+    nc = cos_part.size
+    base = 2 * nc * component
+    value = cos_part[0] * sampled[base, p] - sin_part[0] * sampled[base + nc, p]
+    rate = -rate_cos[0] * sampled[base, p] - rate_sin[0] * sampled[base + nc, p]
+    for c in range(1, nc):
+        re = sampled[base + c, p]
+        im = sampled[base + nc + c, p]
+        value = value + (cos_part[c] * re - sin_part[c] * im)
+        rate = rate + (-rate_cos[c] * re - rate_sin[c] * im)
+    return value, rate
