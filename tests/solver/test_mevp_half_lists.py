@@ -99,7 +99,10 @@ def test_half_lists_match_full_lists_to_rounding(kernel, correction, options, mo
     assert calls, "the half lists were not used"
     done_full, full = _solve(model, rheology, work, "full")
     assert done_half == done_full
-    n = work.n_real
+    _assert_rounding_apart(half, full, work.n_real)
+
+
+def _assert_rounding_apart(half, full, n):
     for name in FIELDS:
         scale = np.abs(full[name][:n]).max()
         # the same terms summed in another order (a pair's two-sided term joins j's sum out of
@@ -127,10 +130,7 @@ def test_half_lists_with_frozen_particles_match_full_lists(correction, monkeypat
     done_full, full = _solve(model, rheology, work, "full", stats=stats_full)
     assert 0 < stats_half["inactive"] == stats_full["inactive"] < work.n_real
     assert done_half == done_full
-    n = work.n_real
-    for name in FIELDS:
-        scale = np.abs(full[name][:n]).max()
-        assert np.abs(half[name][:n] - full[name][:n]).max() <= 1e-11 * scale, name
+    _assert_rounding_apart(half, full, work.n_real)
 
 
 @pytest.mark.parametrize("correction", [False, True])
