@@ -24,7 +24,6 @@ import operator
 
 import numba
 import numpy as np
-from numba.np.ufunc import parallel as _numba_parallel
 
 from .boundaries import PUSH_PASSES, Boundaries
 from .boundaries_raster import LandRaster
@@ -63,24 +62,6 @@ _NO_NEIGHBOURS = np.zeros(0, np.int32)
 _STATE_ARRAYS = operator.attrgetter(*ARRAY_NAMES)
 _FINITE_ARRAYS = operator.attrgetter(*FINITE_FIELDS)
 _POSITIVE_ARRAYS = operator.attrgetter(*POSITIVE_FIELDS)
-_THREADS: tuple | None = None
-
-
-def _thread_accessors() -> tuple:
-    """(get, set) of numba's thread count for the calling thread. numba's public
-    get_num_threads/set_num_threads start the pool and validate on every call (about
-    3 us for the get, set, set of a step); once the pool is up the accessors they
-    wrap do the same, so those are used where this numba has them."""
-    global _THREADS
-    if _THREADS is None:
-        numba.get_num_threads()      # starts the pool, which binds the accessors
-        get = getattr(_numba_parallel, "_get_num_threads", None)
-        put = getattr(_numba_parallel, "_set_num_threads", None)
-        if callable(get) and callable(put) and get() == numba.get_num_threads():
-            _THREADS = (get, put)
-        else:
-            _THREADS = (numba.get_num_threads, numba.set_num_threads)
-    return _THREADS
 
 
 def _kept(pool: dict, name: str, size: int) -> np.ndarray:
@@ -707,17 +688,16 @@ class DynamicsModel:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         self._block = block
-        get_threads, set_threads = _THREADS or _thread_accessors()
-        threads = get_threads()
+        threads = numba.get_num_threads()
         serial = threads > 1 and state.n_alive < self.parallel_threshold
         if serial:
-            set_threads(1)
+            numba.set_num_threads(1)
         try:
             return self._step(state, forcing, float(dt))
         finally:
             self._block = None
             if serial:
-                set_threads(threads)
+                numba.set_num_threads(threads)
 
     def _step(self, state, forcing, dt: float) -> StepDiagnostics:
         fused = fused_free_drift_step(self, state, forcing, dt)
