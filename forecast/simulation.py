@@ -171,7 +171,6 @@ class ForecastModel:
         self.dynamics = dynamics
         self.thermo = thermo
         self.start = np.datetime64(start, "ms")
-        self._start_ms = None    # (start, its milliseconds since the epoch) for time_at
         self.thermo_every = thermo_every
         self.thermo_dt = thermo_dt
         self.fill_missing = fill_missing
@@ -224,17 +223,7 @@ class ForecastModel:
         return self.projection.vector_rotation(lon, lat)
 
     def time_at(self, seconds: float) -> np.datetime64:
-        ms = int(round(seconds * 1000.0))
-        start = self.start
-        kept = self._start_ms
-        if kept is None or kept[0] is not start:
-            whole = (isinstance(start, np.datetime64) and start.dtype == np.dtype("datetime64[ms]")
-                     and not np.isnat(start))
-            kept = self._start_ms = (start, int(start.astype(np.int64)) if whole else None)
-        if kept[1] is None:
-            return start + np.timedelta64(ms, "ms")
-        # the same datetime64[ms] as start + timedelta64(ms), made from its integer (a fifth of the cost)
-        return np.datetime64(kept[1] + ms, "ms")
+        return self.start + np.timedelta64(int(round(seconds * 1000.0)), "ms")
 
     # ------------------------------------------------------------- forcing
     def dynamics_forcing(self, when: np.datetime64, lon, lat, angle) -> DynamicsForcing:

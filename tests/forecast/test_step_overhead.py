@@ -142,19 +142,3 @@ def test_largest_speed_rate_equals_numpy():
     got = np.array([_largest_speed_rate(np.ones(1, bool), big[i:i + 1], big[::-1][i:i + 1], np.full(1, 3.0))
                     for i in range(0, 100_000, 97)])
     np.testing.assert_array_equal(got, rates[::97])
-
-
-def test_time_at_is_start_plus_the_milliseconds():
-    """``ForecastModel.time_at`` from the start's integer milliseconds: the datetime64[ms]
-    of start + timedelta64, for any start (a replaced one too) and rounding."""
-    from forecast.simulation import ForecastModel
-
-    model = ForecastModel.__new__(ForecastModel)
-    model._start_ms = None
-    for start in (np.datetime64("1999-01-10T00:00", "ms"), np.datetime64("1969-12-31T23:59:59.999", "ms"),
-                  np.datetime64("2026-12-14T10:00", "s")):
-        model.start = start
-        for seconds in (0.0, 0.0004, 0.0005, 59.9996, 1800.5, 3e7 + 0.25, -7.3):
-            got = model.time_at(seconds)
-            want = start + np.timedelta64(int(round(seconds * 1000.0)), "ms")
-            assert got == want and got.dtype == want.dtype and type(got) is type(want), (start, seconds)
