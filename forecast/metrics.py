@@ -3,8 +3,11 @@
 Used by ``icedrift bench pareto`` to compare a cheap configuration with a converged
 reference run, and usable for verification against observations.
 
-- :func:`rms_error`: root-mean-square difference of two gridded fields (thickness,
-  concentration) over the cells where either holds ice.
+- :func:`rms_error`: root-mean-square difference of two gridded fields that are zero
+  without ice (concentration, mean thickness) over the cells where either holds ice.
+- :func:`rms_error_defined`: the same for fields that are undefined without ice (floe
+  thickness, ice velocity: NaN below the product's ice-present concentration), over the
+  cells where both are defined.
 - :func:`iiee`: the integrated ice-edge error of Goessling et al. (2016, GRL 43, 1642),
   IIEE = O + U with O = integral of max(c_f - c_t, 0) dA and U = integral of
   max(c_t - c_f, 0) dA, where c = 1 where the concentration exceeds the threshold
@@ -56,6 +59,30 @@ def rms_error(field: np.ndarray, reference: np.ndarray, water: np.ndarray | None
     if not cover.any():
         return 0.0
     diff = (f0 - r0)[cover]
+    return float(np.sqrt(np.mean(diff * diff)))
+
+
+def rms_error_defined(field: np.ndarray, reference: np.ndarray) -> float:
+    """sqrt(mean((f - r)^2)) over the cells where both f and r are finite.
+
+    For a field that only exists where there is ice (siu, siv and sithick, the floe
+    thickness, which the products write as NaN below the ice-present concentration of
+    forecast.writers.sph_interpolation): read as 0 there, a cell whose concentration is
+    just above that threshold in one run and just below it in the other would count the
+    whole floe thickness as error, though the two runs differ there by a ten-thousandth
+    of concentration (docs/bench/pareto.md, "The thickness measure"). Where the ice is
+    is the business of the concentration's RMS error and of the IIEE.
+    field, reference: arrays of the same shape. Returns 0 when no cell is defined in both.
+    Raises ValueError on a shape mismatch.
+    """
+    f = np.asarray(field, dtype=np.float64)
+    r = np.asarray(reference, dtype=np.float64)
+    if f.shape != r.shape:
+        raise ValueError(f"rms_error_defined: field shape {f.shape} differs from reference shape {r.shape}")
+    both = np.isfinite(f) & np.isfinite(r)
+    if not both.any():
+        return 0.0
+    diff = (f - r)[both]
     return float(np.sqrt(np.mean(diff * diff)))
 
 

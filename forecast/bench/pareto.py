@@ -6,15 +6,19 @@ netCDF4 and compared with those of a converged reference run (finest spacing, sm
 dt, tight mEVP tolerance, gradient correction, multi-layer thermodynamics; at the
 scene's own spacing, since another spacing seeds a different initial ice field, which
 the "spacing" variants measure as part of their error) by the measures of :mod:`forecast.metrics`:
-    - RMS error of sithick (floe thickness, m) and siconc (concentration) over all
-      output times and the cells where either run has ice;
+    - RMS error of siconc (concentration) and sivol (mean thickness A h, m) over all
+      output times and the cells where either run has ice, and of sithick (floe
+      thickness, m) over the cells where both runs define it (it is NaN without ice;
+      :func:`forecast.metrics.rms_error_defined` says why);
     - IIEE at 0.15 (Goessling et al. 2016) at the final time, km2;
     - mean trajectory end-point error, km (each particle against the reference particle
       that started nearest to it, so that runs with another spacing compare too);
-    - platform-site series: RMS error of the concentration and thickness series in the
-      output cell of each platform.
-Each measure is made relative (to the reference's RMS thickness and concentration over
-ice cells, its final ice area, its mean particle displacement, its site-series RMS),
+    - platform-site series: RMS error of the concentration series (no ice read as 0)
+      and of the floe-thickness series (at the times both runs define it) in the output
+      cell of each platform.
+Each measure is made relative (to the reference's RMS thickness, mean thickness and
+concentration over ice cells, its final ice area, its mean particle displacement, its
+site-series RMS),
 and the largest relative error of a configuration is its error. Cost is the process
 CPU time (all threads, ``time.process_time``) of the simulation stage, from the first
 "simulate" progress report to the "products" one (ingest, seeding and products are the
@@ -37,7 +41,8 @@ from pathlib import Path
 import netCDF4
 import numpy as np
 
-from forecast.metrics import cell_areas, endpoint_error_km, great_circle_km, iiee, relative_to, rms_error, series_rms
+from forecast.metrics import (cell_areas, endpoint_error_km, great_circle_km, iiee, relative_to, rms_error,
+                              rms_error_defined, series_rms)
 
 from . import benchmark
 
@@ -65,7 +70,6 @@ SEED_VARIANTS = (
     Variant("dt 30 s", ("numerics.dt_dynamics=30",)),
     Variant("dt 120 s", ("numerics.dt_dynamics=120",)),
     Variant("dt 200 s", ("numerics.dt_dynamics=200",)),
-    Variant("dt 300 s", ("numerics.dt_dynamics=300",)),
     Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
     Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
     Variant("mEVP tol 1e-4", ("numerics.mevp_tolerance=1e-4",)),
@@ -83,11 +87,19 @@ SEED_VARIANTS = (
     Variant("dt 120 + tol 1e-5", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-5")),
     Variant("dt 120, no gc", ("numerics.dt_dynamics=120", "numerics.gradient_correction=false")),
     Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
-    Variant("fixed dt 60 s", FIXED_STEPS),
+    Variant("dt 60 s (the seed's step)", ("numerics.dt_dynamics=60",)),
+    Variant("fixed dt 60 s", ("numerics.dt_dynamics=60",) + FIXED_STEPS),
+    Variant("fixed dt 300 s", FIXED_STEPS),
     Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
     Variant("mEVP error tol 1e-4", ("numerics.mevp_error_tolerance=1e-4",)),
     Variant("mEVP error tol 2e-5", ("numerics.mevp_error_tolerance=2e-5",)),
     Variant("adaptive, thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
+    Variant("forcing change 0.08", ("numerics.dt_forcing_change=0.08",)),
+    Variant("forcing change 0.16", ("numerics.dt_forcing_change=0.16",)),
+    Variant("dt 120 s, thermo coarsened x6", ("numerics.dt_dynamics=120", "numerics.thermo_max_coarsening=6")),
+    Variant("dt 200 s, mEVP error tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_error_tolerance=1e-4")),
+    Variant("forcing change 0.16, mEVP error tol 1e-4", ("numerics.dt_forcing_change=0.16",
+                                                         "numerics.mevp_error_tolerance=1e-4")),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
@@ -96,8 +108,12 @@ SEED_VARIANTS = (
 SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
     "default", "dt 30 s", "dt 120 s", "mEVP tol 1e-5", "mEVP tol 1e-8", "mEVP 50 it", "no gradient corr.",
     "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6",
-    "mEVP increment rule 1e-6", "mEVP error tol 1e-4", "mEVP error tol 2e-5"))
+    "mEVP increment rule 1e-6", "mEVP error tol 1e-4", "mEVP error tol 2e-5", "dt 200 s", "dt 600 s",
+    "forcing change 0.08", "forcing change 0.16", "dt 120 s, thermo coarsened x6", "dt 200 s, mEVP error tol 1e-4",
+    "dt 60 s (the seed's step)", "fixed dt 300 s", "forcing change 0.16, mEVP error tol 1e-4"))
 
+#: runs of each 96-h seed configuration, the cheapest counted (``_repeated``): 1-3 CPU s a run
+SEED_96H_REPEATS = 3
 #: the forecast's mEVP defaults made explicit (the error rule's unset bound is 50 x 1e-6 = 5e-5 m/s)
 BOHAI_MEVP = ('numerics.mevp_stopping="error"', "numerics.mevp_tolerance=1e-6", "numerics.mevp_error_tolerance=5e-5",
               "numerics.mevp_max_iterations=500", "numerics.mevp_adapt_residual=5e-5")
@@ -190,6 +206,7 @@ def read_products(out_dir: Path, scene) -> dict:
         lon = np.asarray(nc["lon"][:], float)
         conc = np.ma.filled(nc["siconc"][:].astype(float), np.nan)
         thick = np.ma.filled(nc["sithick"][:].astype(float), np.nan)
+        vol = np.ma.filled(nc["sivol"][:].astype(float), np.nan)
     with netCDF4.Dataset(out_dir / "particles.nc") as nc:
         plon = np.ma.filled(nc["lon"][:].astype(float), np.nan)
         plat = np.ma.filled(nc["lat"][:].astype(float), np.nan)
@@ -198,7 +215,7 @@ def read_products(out_dir: Path, scene) -> dict:
         j = int(np.argmin(np.abs(lat - platform.lat)))
         i = int(np.argmin(np.abs(lon - platform.lon)))
         sites[platform.name] = (conc[:, j, i], thick[:, j, i])
-    return {"lat": lat, "lon": lon, "conc": conc, "thick": thick, "start": (plon[:, 0], plat[:, 0]),
+    return {"lat": lat, "lon": lon, "conc": conc, "thick": thick, "vol": vol, "start": (plon[:, 0], plat[:, 0]),
             "end": (plon[:, -1], plat[:, -1]), "sites": sites}
 
 
@@ -223,13 +240,16 @@ def errors(run: dict, ref: dict) -> dict:
         raise ValueError(f"fields differ in shape: {run['conc'].shape} against {ref['conc'].shape}")
     areas = cell_areas(ref["lat"], ref["lon"])
     ice_ref = np.nan_to_num(ref["conc"]) > 0
-    thick_scale = float(np.sqrt(np.mean(np.nan_to_num(ref["thick"])[ice_ref] ** 2))) if ice_ref.any() else 0.0
+    thick_defined = np.isfinite(ref["thick"])
+    thick_scale = float(np.sqrt(np.mean(ref["thick"][thick_defined] ** 2))) if thick_defined.any() else 0.0
+    vol_scale = float(np.sqrt(np.mean(np.nan_to_num(ref["vol"])[ice_ref] ** 2))) if ice_ref.any() else 0.0
     conc_scale = float(np.sqrt(np.mean(np.nan_to_num(ref["conc"])[ice_ref] ** 2))) if ice_ref.any() else 0.0
     final_area = float(np.sum(areas[np.nan_to_num(ref["conc"][-1]) > 0.15]))
     ref_lon, ref_lat = _matched_reference(run, ref)
     displacement = float(np.nanmean(great_circle_km(*ref["start"], *ref["end"])))
     out = {
-        "rms_thickness_m": rms_error(run["thick"], ref["thick"]),
+        "rms_thickness_m": rms_error_defined(run["thick"], ref["thick"]),
+        "rms_mean_thickness_m": rms_error(run["vol"], ref["vol"]),
         "rms_concentration": rms_error(run["conc"], ref["conc"]),
         "iiee_km2": iiee(run["conc"][-1], ref["conc"][-1], areas).total,
         "endpoint_km": endpoint_error_km(*run["end"], ref_lon, ref_lat),
@@ -237,11 +257,14 @@ def errors(run: dict, ref: dict) -> dict:
     site_errors, site_scales = [], []
     for name, (conc, thick) in ref["sites"].items():
         rconc, rthick = run["sites"][name]
-        site_errors += [series_rms(rconc, conc), series_rms(rthick, thick)]
-        site_scales += [series_rms(conc, np.zeros_like(conc)), series_rms(thick, np.zeros_like(thick))]
+        defined = np.isfinite(thick)
+        site_errors += [series_rms(rconc, conc), rms_error_defined(rthick, thick)]
+        site_scales += [series_rms(conc, np.zeros_like(conc)),
+                        float(np.sqrt(np.mean(thick[defined] ** 2))) if defined.any() else 0.0]
     out["site_series_rms"] = float(max(site_errors, default=0.0))
     relative = {
         "rms_thickness_m": relative_to(out["rms_thickness_m"], thick_scale),
+        "rms_mean_thickness_m": relative_to(out["rms_mean_thickness_m"], vol_scale),
         "rms_concentration": relative_to(out["rms_concentration"], conc_scale),
         "iiee_km2": relative_to(out["iiee_km2"], final_area),
         "endpoint_km": relative_to(out["endpoint_km"], displacement),
@@ -295,23 +318,42 @@ def plot(scene_name: str, rows: list[dict], front: list[str], reference_cost: fl
     plt.close(fig)
 
 
-def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure: bool = True) -> dict:
+def _repeated(scene_path: Path, sets: tuple[str, ...], hours: float, out_dir: Path, repeats: int) -> dict:
+    """``run_variant`` ``repeats`` times (the runs are deterministic: the products are the same
+    to the bit), with the smallest cost: on the shared 2-core machine the same run's CPU time
+    varies by 10-40 % from minute to minute (docs/bench/reruns-2026-12-14-late.md), and the
+    noise only ever adds time."""
+    runs = [run_variant(scene_path, sets, hours, out_dir) for _ in range(max(1, repeats))]
+    best = min(runs, key=lambda r: r["cost_s"])
+    return {**runs[-1], "cost_s": best["cost_s"], "costs_s": [r["cost_s"] for r in runs]}
+
+
+def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure: bool = True,
+                 repeats: int = 1) -> dict:
     if name not in SCENES:
         raise ValueError(f"unknown pareto scene {name!r}: choose one of {', '.join(SCENES)} or mehlmann")
     scene_path, reference_extra = SCENES[name]
     common = SCENE_COMMON.get(name, ())
     with tempfile.TemporaryDirectory(prefix=f"icedrift-pareto-{name}-") as tmp:
-        reference = run_variant(scene_path, REFERENCE_SETS + reference_extra + common, hours, Path(tmp) / "reference")
+        # untimed hour of the reference's and the default's numerics first: the first call of a
+        # kernel specialisation in the process (numba loading it from its cache, about 0.1 s)
+        # would otherwise fall on the reference and on the first row that uses it
+        for sets in (REFERENCE_SETS + reference_extra + common, common):
+            run_variant(scene_path, sets, min(hours, 1.0), Path(tmp) / "warm-up")
+        reference = _repeated(scene_path, REFERENCE_SETS + reference_extra + common, hours, Path(tmp) / "reference",
+                              repeats)
         rows = []
         for variant in variants:
-            run = run_variant(scene_path, common + variant.sets, hours, Path(tmp) / f"v{len(rows)}")
-            row = {"name": variant.name, "sets": list(variant.sets), "cost_s": run["cost_s"], **errors(run, reference)}
+            run = _repeated(scene_path, common + variant.sets, hours, Path(tmp) / f"v{len(rows)}", repeats)
+            row = {"name": variant.name, "sets": list(variant.sets), "cost_s": run["cost_s"], "costs_s": run["costs_s"],
+                   **errors(run, reference)}
             rows.append(row)
     front = pareto_front(rows)
     default = next(r for r in rows if r["name"] == "default")
     out = {
         "hours": hours, "load_average": os.getloadavg(),
         "reference_sets": list(REFERENCE_SETS + reference_extra + common), "reference_cost_s": reference["cost_s"],
+        "reference_costs_s": reference["costs_s"], "repeats": repeats,
         "front": front, "default_on_front": "default" in front,
         "default_max_relative_error": default["max_relative"],
         "default_cost_share": default["cost_s"] / reference["cost_s"],
@@ -329,15 +371,15 @@ def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure:
 @benchmark("pareto")
 def pareto_benchmark(quick: bool) -> dict:
     if quick:
-        quick_variants = tuple(v for v in SEED_VARIANTS if v.name in ("default", "dt 300 s", "mEVP tol 1e-4",
+        quick_variants = tuple(v for v in SEED_VARIANTS if v.name in ("default", "dt 600 s", "mEVP tol 1e-4",
                                                                       "free drift"))
         return {"seed": scene_pareto("seed", 3.0, quick_variants, figure=False),
                 "mehlmann": mehlmann_pareto(64000.0, 6.0, figure=False)}
-    seed_96h = scene_pareto("seed", 96.0, SEED_96H_VARIANTS, figure=False)
+    seed_96h = scene_pareto("seed", 96.0, SEED_96H_VARIANTS, figure=False, repeats=SEED_96H_REPEATS)
     plot("seed, 96 h", seed_96h["rows"], seed_96h["front"], seed_96h["reference_cost_s"],
          FIGURES / "pareto_seed_96h.png")
     return {"seed_96h": seed_96h, "seed": scene_pareto("seed", 6.0, SEED_VARIANTS),
-            "mehlmann": mehlmann_pareto(32000.0, 12.0)}
+            "mehlmann": mehlmann_pareto(16000.0, 24.0)}
 
 
 @benchmark("pareto-bohai")
@@ -348,40 +390,54 @@ def bohai_benchmark(quick: bool) -> dict:
     return {"bohai": scene_pareto("bohai", 1.0, BOHAI_VARIANTS)}
 
 
-MEHLMANN_REFERENCE = {"dt": 300.0, "tolerance": 1e-9, "max_iterations": 3000, "gradient_correction": True}
+#: the box's reference: dt 300 s, the increment rule at 1e-9 m/s with up to 3,000 iterations
+MEHLMANN_REFERENCE = {"dt": 300.0, "mevp_stopping": "increment", "mevp_tolerance": 1e-9,
+                      "mevp_max_iterations": 3000, "gradient_correction": True}
+#: name, overrides: ``dt`` (s; the box's own 1800 s unless given), ``rheology`` ("free-drift"),
+#: and fields of forecast.scene.Numerics
 MEHLMANN_VARIANTS = (
     ("default (dt 1800 s)", {}),
     ("dt 600 s", {"dt": 600.0}),
     ("dt 3600 s", {"dt": 3600.0}),
-    ("mEVP tol 1e-4", {"tolerance": 1e-4}),
-    ("mEVP tol 1e-5", {"tolerance": 1e-5}),
-    ("mEVP 100 it", {"max_iterations": 100}),
-    ("EVP 120", {"method": "evp"}),
+    ("mEVP error tol 1e-5", {"mevp_error_tolerance": 1e-5}),
+    ("mEVP error tol 1e-4", {"mevp_error_tolerance": 1e-4}),
+    ("mEVP error tol 2e-4", {"mevp_error_tolerance": 2e-4}),
+    ("mEVP increment rule 1e-6", {"mevp_stopping": "increment"}),
+    ("mEVP increment rule 1e-4", {"mevp_stopping": "increment", "mevp_tolerance": 1e-4}),
+    ("mEVP 100 it", {"mevp_max_iterations": 100}),
+    ("dt 3600 s, mEVP error tol 1e-4", {"dt": 3600.0, "mevp_error_tolerance": 1e-4}),
+    ("EVP 120", {"rheology_method": "evp"}),
     ("Wendland", {"kernel": "wendland"}),
     ("no gradient corr.", {"gradient_correction": False}),
-    ("free drift", {"method": "free-drift"}),
+    ("free drift", {"rheology": "free-drift"}),
 )
 
 
-def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, tolerance: float = 1e-6,
-                         max_iterations: int = 500, method: str = "mevp", kernel: str = "gaussian",
-                         gradient_correction: bool = True) -> dict:
+def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, rheology: str = "viscous-plastic",
+                         **numerics) -> dict:
     """The Mehlmann box (forecast.verify.dynamics_mehlmann) with one configuration; returns
-    the particles' end state and the process CPU time of the stepping. The defaults are
-    the scene defaults of forecast/scene.py (tolerance 1e-6 m/s, gradient correction)."""
+    the particles' end state and the process CPU time of the stepping. ``numerics`` are
+    fields of forecast.scene.Numerics; the rest are the scene defaults, and the stress
+    solver is built from them as forecast.simulation builds it (the error rule with its
+    bound and c~, the iteration cap, kernel, gradient correction)."""
+    from forecast.scene import Numerics
     from forecast.verify.dynamics_common import lattice_state, uniform_forcing
     from forecast.verify.dynamics_mehlmann import BOX, mehlmann_params, mehlmann_wind
     from solver.model import DynamicsModel
     from solver.rheology import make_rheology
 
+    num = Numerics(**numerics)
     n_side = int(round(BOX / spacing))
     state = lattice_state(n_side, n_side, spacing,
                           thickness=lambda x, y: 0.3 + 0.005 * (np.sin(0.06e-3 * x) + np.sin(0.03e-3 * y)), lat=90.0)
-    if method == "free-drift":
-        rheology = make_rheology("free-drift")
+    if rheology == "free-drift":
+        solver = make_rheology("free-drift")
     else:
-        rheology = make_rheology("viscous-plastic", method=method, tolerance=tolerance, max_iterations=max_iterations)
-    model = DynamicsModel(mehlmann_params(), rheology, kernel=kernel, gradient_correction=gradient_correction,
+        solver = make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
+                               max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
+                               stopping=num.mevp_stopping, error_tolerance=num.mevp_error_bound(),
+                               alpha_scale=num.mevp_relaxation())
+    model = DynamicsModel(mehlmann_params(), solver, kernel=num.kernel, gradient_correction=num.gradient_correction,
                           walls=(0.0, 0.0, BOX, BOX))
     model.initialise(state)
     u_water = 0.01 * (2.0 * state.y / BOX - 1.0)
@@ -436,9 +492,16 @@ def mehlmann_errors(run: dict, ref: dict, spacing: float) -> dict:
 
 
 def mehlmann_pareto(spacing: float, hours: float, figure: bool = True) -> dict:
+    """The box's sweep. Every configuration first runs an untimed hour: a variant costs
+    0.02-1 CPU s, and the first call of a kernel specialisation in the process (numba
+    loading it from its cache, 0.02-0.1 s) would otherwise fall on whichever row used it
+    first."""
+    warm_up = min(hours, 1.0)
+    run_mehlmann_variant(spacing, warm_up, **MEHLMANN_REFERENCE)
     reference = run_mehlmann_variant(spacing, hours, **MEHLMANN_REFERENCE)
     rows = []
     for name, options in MEHLMANN_VARIANTS:
+        run_mehlmann_variant(spacing, warm_up, **options)
         run = run_mehlmann_variant(spacing, hours, **options)
         rows.append({"name": name, "sets": [f"{k}={v}" for k, v in options.items()], "cost_s": run["cost_s"],
                      **mehlmann_errors(run, reference, spacing)})
@@ -460,8 +523,8 @@ def mehlmann_pareto(spacing: float, hours: float, figure: bool = True) -> dict:
 
 def table_markdown(result: dict) -> str:
     """A markdown table of one scene's rows (for docs/bench/pareto.md)."""
-    head = ("| configuration | cost CPU s | rel. error (max) | RMS h m | RMS A | IIEE km2 | end point km "
-            "| site RMS | front |\n|---|---|---|---|---|---|---|---|---|\n")
+    head = ("| configuration | cost CPU s | rel. error (max) | RMS h m | RMS A h m | RMS A | IIEE km2 "
+            "| end point km | site RMS | front |\n|---|---|---|---|---|---|---|---|---|---|\n")
     def number(value) -> str:
         if value is None or not np.isfinite(value):
             return "n/a"
@@ -469,8 +532,8 @@ def table_markdown(result: dict) -> str:
 
     lines = []
     for r in sorted(result["rows"], key=lambda r: r["cost_s"]):
-        cells = [number(r[k]) for k in ("cost_s", "max_relative", "rms_thickness_m", "rms_concentration",
-                                        "iiee_km2", "endpoint_km", "site_series_rms")]
+        cells = [number(r.get(k)) for k in ("cost_s", "max_relative", "rms_thickness_m", "rms_mean_thickness_m",
+                                            "rms_concentration", "iiee_km2", "endpoint_km", "site_series_rms")]
         front = "yes" if r["name"] in result["front"] else ""
         lines.append(f"| {r['name']} | " + " | ".join(cells) + f" | {front} |")
     return head + "\n".join(lines) + "\n"
@@ -492,7 +555,7 @@ def main(argv: list[str]) -> dict:
         return mehlmann_pareto(float(argv[2]) if len(argv) > 2 else 16000.0, hours)
     variants = scene_variants(which, hours)
     if which == "seed" and hours >= 96.0:
-        res = scene_pareto(which, hours, variants, figure=False)
+        res = scene_pareto(which, hours, variants, figure=False, repeats=SEED_96H_REPEATS)
         plot(f"{which}, {hours:g} h", res["rows"], res["front"], res["reference_cost_s"],
              FIGURES / f"pareto_{which}_{hours:g}h.png")
         return res

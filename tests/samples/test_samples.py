@@ -79,7 +79,7 @@ def test_tides_layout():
 def test_seed_scene_loads_and_seeds_49_particles():
     scene = load_scene(SAMPLES / "liaodong_1999" / "scene.toml")
     assert scene.name == "liaodong-1999" and scene.duration_hours == 96
-    assert scene.numerics.dt_dynamics == 60.0 and scene.numerics.dt_thermodynamics == 600.0
+    assert scene.numerics.dt_dynamics == 300.0 and scene.numerics.dt_thermodynamics == 600.0
     assert {p.name for p in scene.platforms} == {"JZ9-3", "JZ20-2"}
     bbox = tuple(scene.domain.bbox)
     projection = LocalProjection.for_bbox(bbox)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from forecast.metrics import (EARTH_RADIUS_KM, cell_areas, endpoint_error_km, great_circle_km, iiee,
-                              rms_error, series_rms)
+                              rms_error, rms_error_defined, series_rms)
 
 
 def test_cell_areas_sum_to_the_spherical_band():
@@ -40,6 +40,18 @@ def test_rms_error_counts_only_ice_cells():
     assert rms_error(b * 0, b * 0) == 0.0
     with pytest.raises(ValueError, match="shape"):
         rms_error(a, b[:1])
+
+
+def test_rms_error_defined_skips_cells_undefined_in_either_field():
+    # floe thickness: NaN where a run has no ice; the cells defined in both differ by 0.1 and 0
+    a = np.array([[0.3, np.nan], [0.4, 0.2]])
+    b = np.array([[0.2, 0.3], [0.4, np.nan]])
+    assert rms_error_defined(a, b) == pytest.approx(math.sqrt(0.01 / 2), rel=1e-14)
+    # read as 0, the two half-defined cells would count their whole 0.3 and 0.2 m
+    assert rms_error(a, b) == pytest.approx(math.sqrt((0.01 + 0.09 + 0.04) / 4), rel=1e-14)
+    assert rms_error_defined(a * np.nan, b) == 0.0
+    with pytest.raises(ValueError, match="shape"):
+        rms_error_defined(a, b[:1])
 
 
 def test_great_circle_quarter_meridian_and_endpoint_mean():
