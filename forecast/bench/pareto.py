@@ -104,13 +104,35 @@ SEED_VARIANTS = (
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
 
-#: the settings compared over the seed's full 96 h (a reference run there costs about 100 CPU s)
-SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name in (
-    "default", "dt 30 s", "dt 120 s", "mEVP tol 1e-5", "mEVP tol 1e-8", "mEVP 50 it", "no gradient corr.",
-    "zero-layer", "free drift", "dt 120 + tol 1e-5", "fixed dt 60 s", "adaptive, thermo coarsened x6",
-    "mEVP increment rule 1e-6", "mEVP error tol 1e-4", "mEVP error tol 2e-5", "dt 200 s", "dt 600 s",
-    "forcing change 0.08", "forcing change 0.16", "dt 120 s, thermo coarsened x6", "dt 200 s, mEVP error tol 1e-4",
-    "dt 60 s (the seed's step)", "fixed dt 300 s", "forcing change 0.16, mEVP error tol 1e-4"))
+#: the sample's previous numerics (the product defaults): base step 60 s, forcing change 0.04,
+#: error bound 5e-5 m/s
+SEED_PREVIOUS = ("numerics.dt_dynamics=60", "numerics.dt_forcing_change=0.04", "numerics.mevp_error_tolerance=5e-5")
+
+#: the settings compared over the seed's full 96 h (docs/bench/pareto.md); each changes the
+#: sample's numerics (base step 300 s, forcing change 0.16, error bound 1e-4 m/s) as named
+SEED_96H_VARIANTS = (
+    Variant("default", ()),
+    Variant("previous default (dt 60 s, forcing change 0.04, error tol 5e-5)", SEED_PREVIOUS),
+    Variant("previous default, fixed dt 60 s", SEED_PREVIOUS + FIXED_STEPS),
+    Variant("dt 30 s", ("numerics.dt_dynamics=30",)),
+    Variant("dt 60 s", ("numerics.dt_dynamics=60",)),
+    Variant("dt 120 s", ("numerics.dt_dynamics=120",)),
+    Variant("dt 200 s", ("numerics.dt_dynamics=200",)),
+    Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
+    Variant("fixed dt 300 s", FIXED_STEPS),
+    Variant("forcing change 0.04", ("numerics.dt_forcing_change=0.04",)),
+    Variant("mEVP error tol 5e-5", ("numerics.mevp_error_tolerance=5e-5",)),
+    Variant("mEVP error tol 2e-5", ("numerics.mevp_error_tolerance=2e-5",)),
+    Variant("mEVP error tol 2e-4", ("numerics.mevp_error_tolerance=2e-4",)),
+    Variant("mEVP 50 it", ("numerics.mevp_max_iterations=50",)),
+    Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
+    Variant("mEVP increment rule 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
+                                         "numerics.mevp_max_iterations=2000")),
+    Variant("no gradient corr.", ("numerics.gradient_correction=false",)),
+    Variant("zero-layer", ("numerics.thermodynamics_model=zero-layer",)),
+    Variant("thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
+    Variant("free drift", ("physics.rheology=free-drift",)),
+)
 
 #: runs of each 96-h seed configuration, the cheapest counted (``_repeated``): 1-3 CPU s a run
 SEED_96H_REPEATS = 3
