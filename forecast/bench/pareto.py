@@ -351,17 +351,19 @@ def _repeated(scene_path: Path, sets: tuple[str, ...], hours: float, out_dir: Pa
 
 
 def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure: bool = True,
-                 repeats: int = 1) -> dict:
+                 repeats: int = 1, warm_up_hours: float = 0.0) -> dict:
     if name not in SCENES:
         raise ValueError(f"unknown pareto scene {name!r}: choose one of {', '.join(SCENES)} or mehlmann")
     scene_path, reference_extra = SCENES[name]
     common = SCENE_COMMON.get(name, ())
     with tempfile.TemporaryDirectory(prefix=f"icedrift-pareto-{name}-") as tmp:
-        # untimed hour of the reference's and the default's numerics first: the first call of a
-        # kernel specialisation in the process (numba loading it from its cache, about 0.1 s)
-        # would otherwise fall on the reference and on the first row that uses it
-        for sets in (REFERENCE_SETS + reference_extra + common, common):
-            run_variant(scene_path, sets, min(hours, 1.0), Path(tmp) / "warm-up")
+        # untimed runs of the reference's and the default's numerics first (a scene whose rows
+        # cost a few CPU s): the first call of a kernel specialisation in the process (numba
+        # loading it from its cache, about 0.1 s) would otherwise fall on the reference and
+        # on the first row that uses it
+        if warm_up_hours > 0.0:
+            for sets in (REFERENCE_SETS + reference_extra + common, common):
+                run_variant(scene_path, sets, min(hours, warm_up_hours), Path(tmp) / "warm-up")
         reference = _repeated(scene_path, REFERENCE_SETS + reference_extra + common, hours, Path(tmp) / "reference",
                               repeats)
         rows = []
@@ -395,12 +397,13 @@ def pareto_benchmark(quick: bool) -> dict:
     if quick:
         quick_variants = tuple(v for v in SEED_VARIANTS if v.name in ("default", "dt 600 s", "mEVP tol 1e-4",
                                                                       "free drift"))
-        return {"seed": scene_pareto("seed", 3.0, quick_variants, figure=False),
+        return {"seed": scene_pareto("seed", 3.0, quick_variants, figure=False, warm_up_hours=1.0),
                 "mehlmann": mehlmann_pareto(64000.0, 6.0, figure=False)}
-    seed_96h = scene_pareto("seed", 96.0, SEED_96H_VARIANTS, figure=False, repeats=SEED_96H_REPEATS)
+    seed_96h = scene_pareto("seed", 96.0, SEED_96H_VARIANTS, figure=False, repeats=SEED_96H_REPEATS,
+                            warm_up_hours=1.0)
     plot("seed, 96 h", seed_96h["rows"], seed_96h["front"], seed_96h["reference_cost_s"],
          FIGURES / "pareto_seed_96h.png")
-    return {"seed_96h": seed_96h, "seed": scene_pareto("seed", 6.0, SEED_VARIANTS),
+    return {"seed_96h": seed_96h, "seed": scene_pareto("seed", 6.0, SEED_VARIANTS, warm_up_hours=1.0),
             "mehlmann": mehlmann_pareto(16000.0, 24.0)}
 
 
@@ -577,11 +580,11 @@ def main(argv: list[str]) -> dict:
         return mehlmann_pareto(float(argv[2]) if len(argv) > 2 else 16000.0, hours)
     variants = scene_variants(which, hours)
     if which == "seed" and hours >= 96.0:
-        res = scene_pareto(which, hours, variants, figure=False, repeats=SEED_96H_REPEATS)
+        res = scene_pareto(which, hours, variants, figure=False, repeats=SEED_96H_REPEATS, warm_up_hours=1.0)
         plot(f"{which}, {hours:g} h", res["rows"], res["front"], res["reference_cost_s"],
              FIGURES / f"pareto_{which}_{hours:g}h.png")
         return res
-    return scene_pareto(which, hours, variants)
+    return scene_pareto(which, hours, variants, warm_up_hours=1.0 if which == "seed" else 0.0)
 
 
 if __name__ == "__main__":
