@@ -65,17 +65,22 @@ REFERENCE_SETS = ("numerics.dt_dynamics=10", 'numerics.mevp_stopping="increment"
                   "numerics.mevp_max_iterations=5000",
                   "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer") + FIXED_STEPS
 
+#: the 6-h sweep (``icedrift bench pareto``); each row changes the sample's numerics (base step
+#: 300 s, forcing change 0.16, mEVP error bound 1e-4 m/s) as named
 SEED_VARIANTS = (
     Variant("default", ()),
     Variant("dt 30 s", ("numerics.dt_dynamics=30",)),
+    Variant("dt 60 s (the seed's step)", ("numerics.dt_dynamics=60",)),
     Variant("dt 120 s", ("numerics.dt_dynamics=120",)),
-    Variant("dt 200 s", ("numerics.dt_dynamics=200",)),
     Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
     Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
-    Variant("mEVP tol 1e-4", ("numerics.mevp_tolerance=1e-4",)),
-    Variant("mEVP tol 1e-5", ("numerics.mevp_tolerance=1e-5",)),
-    Variant("mEVP tol 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
-                              "numerics.mevp_max_iterations=2000")),
+    Variant("fixed dt 60 s", ("numerics.dt_dynamics=60",) + FIXED_STEPS),
+    Variant("fixed dt 300 s", FIXED_STEPS),
+    Variant("mEVP error tol 2e-4", ("numerics.mevp_error_tolerance=2e-4",)),
+    Variant("mEVP error tol 5e-5", ("numerics.mevp_error_tolerance=5e-5",)),
+    Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
+    Variant("mEVP increment rule 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
+                                         "numerics.mevp_max_iterations=2000")),
     Variant("mEVP 50 it", ("numerics.mevp_max_iterations=50",)),
     Variant("EVP 120", ("numerics.rheology_method=evp", "numerics.evp_subcycles=120")),
     Variant("EVP 240", ("numerics.rheology_method=evp", "numerics.evp_subcycles=240")),
@@ -84,22 +89,8 @@ SEED_VARIANTS = (
     Variant("zero-layer", ("numerics.thermodynamics_model=zero-layer",)),
     Variant("free drift", ("physics.rheology=free-drift",)),
     Variant("VP, no free-drift skip", ("numerics.free_drift_below_m_s=0",)),
-    Variant("dt 120 + tol 1e-5", ("numerics.dt_dynamics=120", "numerics.mevp_tolerance=1e-5")),
-    Variant("dt 120, no gc", ("numerics.dt_dynamics=120", "numerics.gradient_correction=false")),
-    Variant("dt 200 + tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_tolerance=1e-4")),
-    Variant("dt 60 s (the seed's step)", ("numerics.dt_dynamics=60",)),
-    Variant("fixed dt 60 s", ("numerics.dt_dynamics=60",) + FIXED_STEPS),
-    Variant("fixed dt 300 s", FIXED_STEPS),
-    Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
-    Variant("mEVP error tol 1e-4", ("numerics.mevp_error_tolerance=1e-4",)),
-    Variant("mEVP error tol 2e-5", ("numerics.mevp_error_tolerance=2e-5",)),
-    Variant("adaptive, thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
-    Variant("forcing change 0.08", ("numerics.dt_forcing_change=0.08",)),
-    Variant("forcing change 0.16", ("numerics.dt_forcing_change=0.16",)),
-    Variant("dt 120 s, thermo coarsened x6", ("numerics.dt_dynamics=120", "numerics.thermo_max_coarsening=6")),
-    Variant("dt 200 s, mEVP error tol 1e-4", ("numerics.dt_dynamics=200", "numerics.mevp_error_tolerance=1e-4")),
-    Variant("forcing change 0.16, mEVP error tol 1e-4", ("numerics.dt_forcing_change=0.16",
-                                                         "numerics.mevp_error_tolerance=1e-4")),
+    Variant("thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
+    Variant("forcing change 0.04", ("numerics.dt_forcing_change=0.04",)),
     Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
     Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
@@ -395,7 +386,7 @@ def scene_pareto(name: str, hours: float, variants: tuple[Variant, ...], figure:
 @benchmark("pareto")
 def pareto_benchmark(quick: bool) -> dict:
     if quick:
-        quick_variants = tuple(v for v in SEED_VARIANTS if v.name in ("default", "dt 600 s", "mEVP tol 1e-4",
+        quick_variants = tuple(v for v in SEED_VARIANTS if v.name in ("default", "dt 600 s", "mEVP error tol 2e-4",
                                                                       "free drift"))
         return {"seed": scene_pareto("seed", 3.0, quick_variants, figure=False, warm_up_hours=1.0),
                 "mehlmann": mehlmann_pareto(64000.0, 6.0, figure=False)}
