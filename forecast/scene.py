@@ -165,9 +165,9 @@ class Numerics(_Section):
         10, ge=1, le=60,
         description="Adaptive dynamics step: steps of k x dt_dynamics with k <= this (and k dt_dynamics <= 3600 s), "
                     "chosen from the CFL number, the forcing's rate of change, the ice's deformation rate and mEVP "
-                    "convergence, never across an output or thermodynamic time (forecast/timestep.py; 10: the seed "
-                    "case 4.7% from its reference at 31% less simulation CPU, docs/bench/adaptive-steps.md); 1: fixed "
-                    "dt_dynamics.")
+                    "convergence, never across an output or thermodynamic time (forecast/timestep.py; on the seed case "
+                    "at a 60 s base step 31% less simulation CPU than fixed steps, docs/bench/adaptive-steps.md); 1: "
+                    "fixed dt_dynamics.")
     dt_cfl: float = Field(
         0.25, gt=0.0, le=0.5,
         description="Adaptive step: largest particle displacement per step in smoothing lengths (the solver splits "
