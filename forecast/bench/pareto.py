@@ -103,7 +103,7 @@ SEED_PREVIOUS = ("numerics.dt_dynamics=60", "numerics.dt_forcing_change=0.04", "
 #: sample's numerics (base step 300 s, forcing change 0.16, error bound 1e-4 m/s) as named
 SEED_96H_VARIANTS = (
     Variant("default", ()),
-    Variant("previous default (dt 60 s, forcing change 0.04, error tol 5e-5)", SEED_PREVIOUS),
+    Variant("previous default (60 s base)", SEED_PREVIOUS),
     Variant("previous default, fixed dt 60 s", SEED_PREVIOUS + FIXED_STEPS),
     Variant("dt 30 s", ("numerics.dt_dynamics=30",)),
     Variant("dt 60 s", ("numerics.dt_dynamics=60",)),
@@ -306,14 +306,18 @@ def plot(scene_name: str, rows: list[dict], front: list[str], reference_cost: fl
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 5))
     for row in rows:
         on = row["name"] in front
-        marker = "*" if row["name"].startswith("default") else "o"
-        ax.scatter(row["cost_s"], max(row["max_relative"], 1e-6), marker=marker, s=120 if marker == "*" else 40,
-                   color="tab:red" if on else "tab:gray", zorder=3)
-        ax.annotate(row["name"], (row["cost_s"], max(row["max_relative"], 1e-6)), fontsize=7,
-                    xytext=(4, 3), textcoords="offset points")
+        default = row["name"].startswith("default")
+        marker = "*" if default else "o"
+        ax.scatter(row["cost_s"], max(row["max_relative"], 1e-6), marker=marker, s=160 if default else 30,
+                   color="tab:red" if on else "tab:gray", zorder=4 if default else 3)
+        # the front, the default and the outliers are named; the cluster's rows are in the tables
+        if on or default or row["max_relative"] > 2.0 * WITHIN:
+            ax.annotate(row["name"], (row["cost_s"], max(row["max_relative"], 1e-6)), fontsize=7,
+                        xytext=(5, -3 if default else 4), textcoords="offset points")
+    ax.scatter([], [], color="tab:gray", s=30, label="other rows (docs/bench tables)")
     pts = sorted((r["cost_s"], max(r["max_relative"], 1e-6)) for r in rows if r["name"] in front)
     if pts:
         ax.plot(*zip(*pts), color="tab:red", lw=1, zorder=2, label="Pareto front")
@@ -321,6 +325,7 @@ def plot(scene_name: str, rows: list[dict], front: list[str], reference_cost: fl
     ax.axvline(COST_SHARE * reference_cost, color="tab:green", ls="--", lw=0.8, label="5% of the reference cost")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.margins(x=0.25)
     ax.set_xlabel("cost: CPU time of the simulation, s (2-core x86-64)")
     ax.set_ylabel("largest relative error against the reference")
     ax.set_title(f"icedrift run time against error: {scene_name} (reference {reference_cost:.0f} s)")
