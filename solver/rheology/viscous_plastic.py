@@ -389,19 +389,91 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     return done, residual, estimate
 
 
+_SIGN = np.uint64(1) << np.uint64(63)
+_RADIX_BITS = 11
+_RADIX_PASSES = 6            # 6 x 11 >= 64 key bits
+_RADIX_MASK = np.uint64((1 << _RADIX_BITS) - 1)
+
+
 @njit(cache=True)
 def _trimmed_rms(scaled, frozen, n_active, keep):
-    """sqrt(mean of the ``keep`` smallest scaled[k]^2 over the particles not frozen)."""
-    values = np.empty(n_active)
+    """sqrt(mean of the ``keep`` smallest scaled[k]^2 over the particles not frozen).
+
+    The squares are summed in ascending order of scaled[k], as after ``np.sort`` (the
+    seed's definition). The order comes from an LSD radix sort of the float64 bit
+    patterns (11-bit digits; a digit that is the same for every value is skipped) in
+    place of numba's quicksort: on the 54,701-particle Bohai storm scene the test ran
+    every ``check_every`` iterations, on one thread while the other waited, and the sort
+    was 4 ms of it, about 6 % of the solve (docs/bench/bohai-mevp.md). The ascending
+    sequence is the same (values that compare equal, +0 and -0, have the same square),
+    so the result is the same to the bit (tests/solver/test_trimmed_rms.py); NaN sorts
+    last, as in ``np.sort``."""
+    n = n_active
+    values = np.empty(n)
     j = 0
     for k in range(scaled.shape[0]):
         if not frozen[k]:
             values[j] = scaled[k]
             j += 1
-    values.sort()
+    # order-preserving keys: flip every bit of negatives, the sign bit of the others;
+    # zeros of either sign share one key, NaN takes the largest
+    # (integer tests only: called from a fast-math kernel, this function is compiled with
+    # its flags, under which a float NaN test would be folded away)
+    keys = values.view(np.uint64)
+    nan_key = ~np.uint64(0)
+    exponent = np.uint64(0x7FF0000000000000)
+    for i in range(n):
+        key = keys[i]
+        magnitude = key & ~_SIGN
+        if magnitude > exponent:
+            keys[i] = nan_key
+        elif magnitude == np.uint64(0):
+            keys[i] = _SIGN
+        elif key & _SIGN:
+            keys[i] = ~key
+        else:
+            keys[i] = key | _SIGN
+    size = 1 << _RADIX_BITS
+    counts = np.zeros((_RADIX_PASSES, size), np.int64)
+    for i in range(n):
+        key = keys[i]
+        for d in range(_RADIX_PASSES):
+            counts[d, (key >> np.uint64(d * _RADIX_BITS)) & _RADIX_MASK] += 1
+    other = np.empty(n, np.uint64)
+    src = keys
+    dst = other
+    for d in range(_RADIX_PASSES):
+        shift = np.uint64(d * _RADIX_BITS)
+        if n == 0 or counts[d, (src[0] >> shift) & _RADIX_MASK] == n:
+            continue
+        running = 0
+        for digit in range(size):
+            c = counts[d, digit]
+            counts[d, digit] = running
+            running += c
+        for i in range(n):
+            key = src[i]
+            digit = (key >> shift) & _RADIX_MASK
+            dst[counts[d, digit]] = key
+            counts[d, digit] += 1
+        src, dst = dst, src
+    # back to the float64 values, in ascending order, and their squares summed in that
+    # order by the same loop as the np.sort version (compiled with the caller's flags, a
+    # fast-math kernel's contraction to fused multiply-adds included, like that version)
+    quiet_nan = np.uint64(0x7FF8000000000000)
+    bits = np.empty(keep, np.uint64)
+    for i in range(keep):
+        key = src[i]
+        if key == nan_key:
+            bits[i] = quiet_nan
+        elif key & _SIGN:
+            bits[i] = key ^ _SIGN
+        else:
+            bits[i] = ~key
+    ordered = bits.view(np.float64)
     total = 0.0
     for i in range(keep):
-        total += values[i] * values[i]
+        total += ordered[i] * ordered[i]
     return math.sqrt(total / max(keep, 1))
 
 
