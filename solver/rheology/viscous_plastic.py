@@ -99,25 +99,29 @@ def mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, g
     pushes, it does not pull)."""
     for g_i in range(ghost_parent.shape[0]):
         p = ghost_parent[g_i]
-        a = ghost_reflection[g_i, 0]
-        b = ghost_reflection[g_i, 1]
-        c = ghost_reflection[g_i, 2]
-        t11 = s11[p]
-        t22 = s22[p]
-        t12 = s12[p]
-        i = n_real + g_i
-        s11[i] = a * a * t11 + 2.0 * a * b * t12 + b * b * t22
-        s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
-        s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
-        dx = ghost_offset[g_i, 0]
-        dy = ghost_offset[g_i, 1]
-        push = bx[p] * dx + by[p] * dy
-        d2 = dx * dx + dy * dy
-        if push > 0.0 and d2 > 0.0:
-            react = mass_density[p] * push / d2
-            s11[i] -= react * dx * dx
-            s22[i] -= react * dy * dy
-            s12[i] -= react * dx * dy
+        _mirror_one(n_real, g_i, p, s11[p], s22[p], s12[p], s11, s22, s12, ghost_reflection, ghost_offset, bx, by,
+                    mass_density)
+
+
+@njit(cache=True, inline="always")
+def _mirror_one(n_real, g_i, p, t11, t22, t12, s11, s22, s12, ghost_reflection, ghost_offset, bx, by, mass_density):
+    """``mirror_ghost_stress`` for ghost g_i of parent p with stress (t11, t22, t12)."""
+    a = ghost_reflection[g_i, 0]
+    b = ghost_reflection[g_i, 1]
+    c = ghost_reflection[g_i, 2]
+    i = n_real + g_i
+    s11[i] = a * a * t11 + 2.0 * a * b * t12 + b * b * t22
+    s22[i] = b * b * t11 + 2.0 * b * c * t12 + c * c * t22
+    s12[i] = a * b * t11 + (a * c + b * b) * t12 + b * c * t22
+    dx = ghost_offset[g_i, 0]
+    dy = ghost_offset[g_i, 1]
+    push = bx[p] * dx + by[p] * dy
+    d2 = dx * dx + dy * dy
+    if push > 0.0 and d2 > 0.0:
+        react = mass_density[p] * push / d2
+        s11[i] -= react * dx * dx
+        s22[i] -= react * dy * dy
+        s12[i] -= react * dx * dy
 
 
 @njit(cache=True, parallel=True)
@@ -829,15 +833,14 @@ def pseudo_iterations_half(method, n_real, u, v, u_old, v_old, mass, mass_densit
                     continue
                 pp[k, 7] = largest
                 _relax_row(k, target11[k], target22[k], target12[k], 1.0 / largest, pp[k, 6], pp, uv)
+        # the mirror ghosts' stress from their parents' (``mirror_ghost_stress`` reading
+        # pp[p] in place of s11[p], which the end of the solve writes) and its q row, in one
+        # serial loop between the passes
         for g_i in range(n_ghost):
             p = ghost_parent[g_i]
-            s11[p] = pp[p, 0]
-            s22[p] = pp[p, 1]
-            s12[p] = pp[p, 2]
-        mirror_ghost_stress(n_real, s11, s22, s12, ghost_parent, ghost_reflection, ghost_offset, bx, by,
-                            mass_density)
-        for g_i in range(n_ghost):
             i = n_real + g_i
+            _mirror_one(n_real, g_i, p, pp[p, 0], pp[p, 1], pp[p, 2], s11, s22, s12, ghost_reflection, ghost_offset,
+                        bx, by, mass_density)
             inv_sq = inv_density[i] * inv_density[i]
             uv[i, 3] = s11[i] * inv_sq
             uv[i, 4] = s22[i] * inv_sq
