@@ -103,14 +103,59 @@ def test_half_lists_match_full_lists_to_rounding(kernel, correction, options, mo
 
 
 def _assert_rounding_apart(half, full, n):
+    """Real particles and their mirror ghosts (indices >= n) alike."""
     for name in FIELDS:
-        scale = np.abs(full[name][:n]).max()
+        scale = np.abs(full[name]).max()
         # the same terms summed in another order (a pair's two-sided term joins j's sum out of
         # list order; m_j (d g) against (m_j g) d): ~1e-16 relative per sum, kept there by
         # the contracting iteration (measured <= 1e-14 of the scale over 40 iterations, and
         # 6e-14 on the 50k bench over 200); a 0.1 % change of alpha_min moves the fields by
-        # ~1e-4 of their scale, so 1e-11 tells rounding from a wrong term
+        # ~1e-4 of their scale, so 1e-11 tells rounding from a wrong term. A ghost's row is
+        # its parent's mirrored, so the same bound holds there
         assert np.abs(half[name][:n] - full[name][:n]).max() <= 1e-11 * scale, name
+        assert np.abs(half[name][n:] - full[name][n:]).max() <= 1e-11 * scale, f"{name} (ghosts)"
+
+
+@pytest.mark.parametrize("correction,options,frozen", [
+    (False, {}, False),
+    (True, {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-12}, False),
+    (False, {"uniform_alpha": True}, False),
+    (True, {}, True),
+])
+def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, frozen, monkeypatch):
+    """The kernel writes the ghosts' stress rows in one serial loop between its passes,
+    from the parents' stress in its own rows: after the solve a ghost holds the mirror of
+    its parent's final velocity and (for an iterated parent) final stress. A frozen
+    parent's stress is redone from the final velocities at the end of the solve; its
+    ghosts keep the mirror of the fixed stress the iterations used, in both kernels."""
+    model, rheology, work = _workspace("gaussian", correction, **options)
+    n = work.n_real
+    assert work.ghost_parent.size > 0
+    if frozen:
+        _, _, bound = dataclasses.replace(rheology, active_set_bound=1.0).active_set(work, 600.0, model.params)
+        rheology = dataclasses.replace(rheology, active_set_bound=float(np.quantile(bound, 0.4)))
+    _, inactive, _ = rheology.active_set(work, 600.0, model.params)
+    assert (inactive.size > 0) == frozen
+    calls = _uses_half(monkeypatch)
+    _, half = _solve(model, rheology, work, "half")
+    assert calls, "the half lists were not used"
+    parent = work.ghost_parent
+    q11, q12, q22 = work.ghost_reflection[:, 0], work.ghost_reflection[:, 1], work.ghost_reflection[:, 2]
+    up, vp_ = half["u"][parent], half["v"][parent]
+    # a reflection is two products and a sum of each parent value: rounding of 1e-16 relative,
+    # so 1e-14 of the field's scale separates it from a stale or unmirrored row
+    np.testing.assert_allclose(half["u"][n:], q11 * up + q12 * vp_, rtol=0, atol=1e-14 * np.abs(half["u"]).max())
+    np.testing.assert_allclose(half["v"][n:], q12 * up + q22 * vp_, rtol=0, atol=1e-14 * np.abs(half["v"]).max())
+    s11, s22, s12 = half["s11"].copy(), half["s22"].copy(), half["s12"].copy()
+    vp.mirror_ghost_stress(n, s11, s22, s12, parent, work.ghost_reflection, rheology._ghost_offset(work), work.bx,
+                           work.by, work.mass_density)
+    active_parent = np.ones(n, bool)
+    active_parent[inactive] = False
+    active_parent = active_parent[parent]
+    assert active_parent.any()
+    for name, mirrored in (("s11", s11), ("s22", s22), ("s12", s12)):
+        np.testing.assert_allclose(half[name][n:][active_parent], mirrored[n:][active_parent], rtol=0,
+                                   atol=1e-14 * np.abs(half[name]).max(), err_msg=name)
 
 
 @pytest.mark.parametrize("correction", [False, True])
