@@ -282,8 +282,8 @@ ocean_heat_flux = 30.0      # W/m2, an assumption for the tidally mixed shallow 
 
 [numerics]
 # Chosen from the 96-h run time against error sweep (docs/bench/pareto.md, 2026-12-14):
-# 1.06 % from the converged reference (dt 10 s) at 2.5 % of its cost, on the Pareto front;
-# the seed's own 60 s step gives 0.40 % at 5.1 %.
+# 1.06 % from the converged reference (dt 10 s) at 2.8 % of its cost, on the Pareto front;
+# the seed's own 60 s step with the product's forcing-change and error bounds: 0.40 % at 5.8 %.
 dt_dynamics = 300.0             # base of the adaptive step (k x 300 s); the seed ran 60 s
 dt_thermodynamics = 600.0
 dt_forcing_change = 0.16        # the forcing may change by 16 % of itself over a step
