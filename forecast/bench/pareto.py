@@ -65,43 +65,13 @@ REFERENCE_SETS = ("numerics.dt_dynamics=10", 'numerics.mevp_stopping="increment"
                   "numerics.mevp_max_iterations=5000",
                   "numerics.gradient_correction=true", "numerics.thermodynamics_model=multi-layer") + FIXED_STEPS
 
-#: the 6-h sweep (``icedrift bench pareto``); each row changes the sample's numerics (base step
-#: 300 s, forcing change 0.16, mEVP error bound 1e-4 m/s) as named
-SEED_VARIANTS = (
-    Variant("default", ()),
-    Variant("dt 30 s", ("numerics.dt_dynamics=30",)),
-    Variant("dt 60 s (the seed's step)", ("numerics.dt_dynamics=60",)),
-    Variant("dt 120 s", ("numerics.dt_dynamics=120",)),
-    Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
-    Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
-    Variant("fixed dt 60 s", ("numerics.dt_dynamics=60",) + FIXED_STEPS),
-    Variant("fixed dt 300 s", FIXED_STEPS),
-    Variant("mEVP error tol 2e-4", ("numerics.mevp_error_tolerance=2e-4",)),
-    Variant("mEVP error tol 5e-5", ("numerics.mevp_error_tolerance=5e-5",)),
-    Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
-    Variant("mEVP increment rule 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
-                                         "numerics.mevp_max_iterations=2000")),
-    Variant("mEVP 50 it", ("numerics.mevp_max_iterations=50",)),
-    Variant("EVP 120", ("numerics.rheology_method=evp", "numerics.evp_subcycles=120")),
-    Variant("EVP 240", ("numerics.rheology_method=evp", "numerics.evp_subcycles=240")),
-    Variant("Wendland", ("numerics.kernel=wendland",)),
-    Variant("no gradient corr.", ("numerics.gradient_correction=false",)),
-    Variant("zero-layer", ("numerics.thermodynamics_model=zero-layer",)),
-    Variant("free drift", ("physics.rheology=free-drift",)),
-    Variant("VP, no free-drift skip", ("numerics.free_drift_below_m_s=0",)),
-    Variant("thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
-    Variant("forcing change 0.04", ("numerics.dt_forcing_change=0.04",)),
-    Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
-    Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
-)
-
 #: the sample's previous numerics (the product defaults): base step 60 s, forcing change 0.04,
 #: error bound 5e-5 m/s
 SEED_PREVIOUS = ("numerics.dt_dynamics=60", "numerics.dt_forcing_change=0.04", "numerics.mevp_error_tolerance=5e-5")
 
-#: the settings compared over the seed's full 96 h (docs/bench/pareto.md); each changes the
-#: sample's numerics (base step 300 s, forcing change 0.16, error bound 1e-4 m/s) as named
-SEED_96H_VARIANTS = (
+#: the seed's rows; each changes the sample's numerics (base step 300 s, forcing change 0.16,
+#: mEVP error bound 1e-4 m/s) as named. The 6-h sweep (``icedrift bench pareto``) runs them all
+SEED_VARIANTS = (
     Variant("default", ()),
     Variant("previous default (60 s base)", SEED_PREVIOUS),
     Variant("previous default, fixed dt 60 s", SEED_PREVIOUS + FIXED_STEPS),
@@ -110,6 +80,7 @@ SEED_96H_VARIANTS = (
     Variant("dt 120 s", ("numerics.dt_dynamics=120",)),
     Variant("dt 200 s", ("numerics.dt_dynamics=200",)),
     Variant("dt 600 s", ("numerics.dt_dynamics=600",)),
+    Variant("dt 600 s, no adaptation", ("numerics.dt_dynamics=600", "numerics.mevp_adapt_residual=0")),
     Variant("fixed dt 300 s", FIXED_STEPS),
     Variant("forcing change 0.04", ("numerics.dt_forcing_change=0.04",)),
     Variant("mEVP error tol 5e-5", ("numerics.mevp_error_tolerance=5e-5",)),
@@ -119,11 +90,22 @@ SEED_96H_VARIANTS = (
     Variant("mEVP increment rule 1e-6", ('numerics.mevp_stopping="increment"',)),
     Variant("mEVP increment rule 1e-8", ('numerics.mevp_stopping="increment"', "numerics.mevp_tolerance=1e-8",
                                          "numerics.mevp_max_iterations=2000")),
+    Variant("EVP 120", ("numerics.rheology_method=evp", "numerics.evp_subcycles=120")),
+    Variant("EVP 240", ("numerics.rheology_method=evp", "numerics.evp_subcycles=240")),
+    Variant("Wendland", ("numerics.kernel=wendland",)),
     Variant("no gradient corr.", ("numerics.gradient_correction=false",)),
     Variant("zero-layer", ("numerics.thermodynamics_model=zero-layer",)),
     Variant("thermo coarsened x6", ("numerics.thermo_max_coarsening=6",)),
     Variant("free drift", ("physics.rheology=free-drift",)),
+    Variant("VP, no free-drift skip", ("numerics.free_drift_below_m_s=0",)),
+    Variant("spacing 0.04 deg", ("ice.spacing_deg=0.04",)),
+    Variant("spacing 0.01 deg", ("ice.spacing_deg=0.01",)),
 )
+
+#: the rows compared over the seed's full 96 h (docs/bench/pareto.md)
+SEED_96H_VARIANTS = tuple(v for v in SEED_VARIANTS if v.name not in (
+    "dt 600 s, no adaptation", "EVP 120", "EVP 240", "Wendland", "VP, no free-drift skip", "spacing 0.04 deg",
+    "spacing 0.01 deg"))
 
 #: runs of each 96-h seed configuration, the cheapest counted (``_repeated``): 1-3 CPU s a run
 SEED_96H_REPEATS = 3
