@@ -98,8 +98,8 @@ def _trimmed_rms(scaled, keep):
 
 
 def anderson(problem: FixedPointMap, depth=5, tolerance=2e-4, max_evaluations=500, stress_weight=0.01,
-             regularisation=1e-10, plain_after=None, restart_every=0, alpha_scale=None, reference=None,
-             min_iterations=10, check_every=10):
+             regularisation=1e-10, plain_after=None, restart_every=0, restart_growth=None, damping=1.0,
+             alpha_scale=None, reference=None, min_iterations=10, check_every=10):
     """AA(depth) on ``problem`` from its workspace's start until the error estimate is
     below ``tolerance`` (m/s) or ``max_evaluations`` evaluations of G.
 
@@ -109,7 +109,10 @@ def anderson(problem: FixedPointMap, depth=5, tolerance=2e-4, max_evaluations=50
     same linear-contraction bound alpha |dV| as for the plain iteration, now applied at
     the accelerated iterate. depth = 0 is the plain iteration (one call per iteration).
     ``plain_after``: drop the history and iterate plainly from that evaluation on;
-    ``restart_every``: drop the history every that many evaluations. The least-squares
+    ``restart_every``: drop the history every that many evaluations; ``restart_growth``: drop
+    it when |W f| exceeds that factor times its smallest value so far. ``damping`` b < 1:
+    x_{p+1} = (1 - b) (x_p - dX gamma) + b (G(x_p) - dG gamma) (Walker and Ni's mixing
+    parameter; dX the differences of the iterates). The least-squares
     normal matrix is regularised by ``regularisation`` times its mean diagonal (an
     ill-conditioned history then gives small, not wild, coefficients).
 
@@ -122,8 +125,9 @@ def anderson(problem: FixedPointMap, depth=5, tolerance=2e-4, max_evaluations=50
     weight = np.concatenate([np.ones(2 * n), np.tile(stress_weight * problem.velocity_per_stress[active], 3)])
     keep = n - int(problem.rheology.error_exclude * n)
     x = problem.state(work)
-    d_f, d_g = [], []
-    f_last = g_last = None
+    d_f, d_g, d_x = [], [], []
+    f_last = g_last = x_last = None
+    smallest = np.inf
     estimate = np.inf
     trace = []
     evaluations = 0
@@ -147,25 +151,34 @@ def anderson(problem: FixedPointMap, depth=5, tolerance=2e-4, max_evaluations=50
             x = g
             break
         fw = f * weight
-        if (restart_every and p % restart_every == 0) or (plain_after is not None and p >= plain_after):
+        size = float(np.linalg.norm(fw))
+        grown = restart_growth is not None and size > restart_growth * smallest
+        smallest = min(smallest, size)
+        if (restart_every and p % restart_every == 0) or (plain_after is not None and p >= plain_after) or grown:
             d_f.clear()
             d_g.clear()
+            d_x.clear()
             f_last = None
         if depth > 0 and f_last is not None and (plain_after is None or p < plain_after):
             d_f.append(fw - f_last)
             d_g.append(g - g_last)
+            d_x.append(x - x_last)
             if len(d_f) > depth:
                 d_f.pop(0)
                 d_g.pop(0)
-        f_last, g_last = fw, g
+                d_x.pop(0)
+        f_last, g_last, x_last = fw, g, x
         if d_f:
             F = np.array(d_f).T
             normal = F.T @ F
             normal += (regularisation * np.trace(normal) / normal.shape[0] + 1e-300) * np.eye(normal.shape[0])
             gamma = np.linalg.solve(normal, F.T @ fw)
-            x = g - np.array(d_g).T @ gamma
+            mixed = g - np.array(d_g).T @ gamma
+            if damping != 1.0:
+                mixed = damping * mixed + (1.0 - damping) * (x - np.array(d_x).T @ gamma)
+            x = mixed
         else:
-            x = g
+            x = g if damping == 1.0 else x + damping * f
     problem.load(work, x)
     return evaluations, work, estimate, np.array(trace)
 

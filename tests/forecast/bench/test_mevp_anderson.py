@@ -78,10 +78,10 @@ def test_anderson_reaches_the_plain_fixed_point_in_fewer_evaluations():
     assert done < 0.75 * plain
 
 
-def test_history_restarts_keep_the_fixed_point():
+def test_history_restarts_and_damping_keep_the_fixed_point():
     problem = _problem()
     reference, _ = reference_solve(problem, 4000)
-    for options in ({"restart_every": 6}, {"plain_after": 40}):
+    for options in ({"restart_every": 6}, {"plain_after": 40}, {"restart_growth": 1.0}, {"damping": 0.8}):
         done, result, bound, _ = anderson(problem, depth=5, tolerance=1e-10, max_evaluations=3000, **options)
         assert bound < 1e-10, options
         assert _largest_difference(problem, result, reference) < 1e-8, options    # as above
