@@ -20,9 +20,10 @@ One dynamics step (shared docs/architecture.md):
    parallel (``LocalProjection.vector_rotation``; refreshed every thermo_every steps);
 4. the dynamics step, then a check that every active particle is finite.
 Around the solver (forecast.skips, recorded in run.json ``bookkeeping.skips``): the step
-runs as free drift while the stress bound says internal stress cannot matter, and a
+runs as free drift while the stress bound says internal stress cannot matter, a
 viscous-plastic step whose mEVP solve ended unconverged is undone and redone with more
-iterations, then as substeps.
+iterations, then as substeps, and after a solve redone at the fallback c~ the next steps
+solve at that c~ directly for a while.
 """
 from __future__ import annotations
 
@@ -36,7 +37,8 @@ import numpy as np
 from numba import njit
 
 from forecast.errors import Cancelled, UnstableConfiguration
-from forecast.skips import CHECK_EVERY_S, StepSplitter, StressBound, dynamic_records, static_records
+from forecast.skips import (CHECK_EVERY_S, RelaxationHold, StepSplitter, StressBound, dynamic_records,
+                            static_records)
 from forecast.timestep import starts_at_multiple
 from forecast.writers.base import IterationInterval, Snapshot, Writer
 from solver.errors import SolverError
@@ -135,6 +137,16 @@ class Bookkeeping:
     discarded_iterations: int = 0      # mEVP iterations of the undone attempts
     mevp_active_particle_steps: int = 0    # particle-substeps iterated by mEVP
     mevp_inactive_particle_steps: int = 0  # particle-substeps its active set left at free drift
+    fallback_solves: int = 0           # mEVP solves redone at the fallback c~ (accepted steps)
+    fallback_discarded_iterations: int = 0  # iterations of their first attempts
+    relaxation_hold_left: int = 0      # viscous-plastic steps still to solve at the fallback c~ (forecast.skips)
+    relaxation_hold_length: int = 0    # the current hold's length
+    relaxation_probe: int = 0          # 1: the next step tries the small c~ after a hold
+    held_steps: int = 0
+    hold_starts: int = 0
+    hold_probes: int = 0
+    hold_probes_redone: int = 0
+    longest_hold: int = 0
 
     def warn(self, message: str) -> None:
         self.warnings[message] = self.warnings.get(message, 0) + 1
@@ -161,8 +173,9 @@ class ForecastModel:
                  thermo_every: int, thermo_dt: float, fill_missing: Callable | None = None,
                  thermo_variables: tuple[str, ...] = (), ssh_tilt: bool = False,
                  free_dynamics=None, stress_bound: StressBound | None = None,
-                 splitter: StepSplitter | None = None):
+                 splitter: StepSplitter | None = None, relaxation_hold: RelaxationHold | None = None):
         self.state = state
+        self.relaxation_hold = relaxation_hold
         self.free_dynamics = free_dynamics
         self.stress_bound = stress_bound if free_dynamics is not None else None
         self.splitter = splitter
@@ -181,6 +194,8 @@ class ForecastModel:
             self.book.skips["rheology_active_set"] = self.stress_bound.describe()
         if splitter is not None:
             self.book.skips["mevp_step_splitting"] = splitter.describe()
+        if relaxation_hold is not None:
+            self.book.skips["mevp_fallback_hold"] = relaxation_hold.describe()
         self._angle = None
         #: (x, y, lon, lat, angle or None) of the last positions computed (:meth:`positions`)
         self._where = None
@@ -340,11 +355,21 @@ class ForecastModel:
         end = iteration + steps
         span = steps * dt
         refresh = starts_at_multiple(iteration, steps, self.thermo_every)
-        diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
-        if saved is not None and splitter.needs_split(diag):
-            diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
-        else:
-            diags = [diag]
+        hold = self.relaxation_hold if dynamics is self.dynamics else None
+        held = hold is not None and hold.holding(self.book)
+        rheology = dynamics.rheology
+        if held:
+            dynamics.rheology = hold.held
+        try:
+            diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
+            if saved is not None and splitter.needs_split(diag):
+                diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
+            else:
+                diags = [diag]
+        finally:
+            dynamics.rheology = rheology
+        if hold is not None:
+            hold.after(self.book, diags, held)
         for k, d in enumerate(diags):
             self._record_dynamics(d, alive_before if k == 0 else None)
         if stepper is not None:
@@ -486,6 +511,8 @@ class ForecastModel:
             book.max_residual = max(book.max_residual, float(residual))
         book.mevp_active_particle_steps += int(getattr(diag, "mevp_active", 0) or 0)
         book.mevp_inactive_particle_steps += int(getattr(diag, "mevp_inactive", 0) or 0)
+        book.fallback_solves += int(getattr(diag, "mevp_fallbacks", 0) or 0)
+        book.fallback_discarded_iterations += int(getattr(diag, "mevp_fallback_iterations", 0) or 0)
         cfl = getattr(diag, "cfl", None)
         if cfl is not None and math.isfinite(cfl):
             book.max_cfl = max(book.max_cfl, float(cfl))
@@ -690,7 +717,8 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     model = ForecastModel(state, inputs.projection, inputs.environment, dynamics, thermo, start, every,
                          num.dt_thermodynamics, fill_missing if thermo is not None else None,
                          inputs.thermo_variables, ssh_tilt=phys.tilt == "ssh", free_dynamics=free_dynamics,
-                         stress_bound=stress_bound, splitter=splitter)
+                         stress_bound=stress_bound, splitter=splitter,
+                         relaxation_hold=RelaxationHold.for_rheology(rheology, num.mevp_fallback_hold))
     model.book.skips.update(static_records(scene, inputs, dynamics))
     return model
 

@@ -34,11 +34,23 @@ times the cap, then as 2, 4, ... up to 2**``numerics.max_step_splits`` equal sub
 with that cap, each with its forcing at its own middle (mEVP converges in fewer
 iterations at a smaller dt: its relaxation alpha grows as sqrt(dt)). If the finest
 split still ends above the limit, that result is kept with a warning.
+
+**mEVP fallback relaxation held** (:class:`RelaxationHold`). With the error rule the
+solver iterates at the small c~ of ``numerics.mevp_alpha_scale`` (0.2) and redoes, from
+the step's start, a solve that stalls above the error bound at its fallback c~ (0.5):
+the stalled attempt's iterations are lost. Where the ice stays in the state that stalls
+it (the Bohai storm's peak, docs/bench/bohai-peak.md), every step pays them again. So
+after a step with such a redo the next ``numerics.mevp_fallback_hold`` viscous-plastic
+steps solve at the fallback c~ directly (the same solve the redo runs, to the same
+bound); then one step tries the small c~ again. If that probe is redone too, the next
+hold is twice as long (at most ``HOLD_GROWTH_LIMIT`` times the first); a probe that
+converges at the small c~ resets it. Every solve still ends at the error bound, so the
+products change only where a held step would have converged at the small c~.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -50,6 +62,8 @@ from forecast.timestep import records as timestep_records, starts_at_multiple
 ITERATION_FACTOR = 4.0
 #: model seconds between evaluations of the stress bound (cheap: one pass over the particles)
 CHECK_EVERY_S = 600.0
+#: the longest hold of the fallback c~, in units of numerics.mevp_fallback_hold (RelaxationHold)
+HOLD_GROWTH_LIMIT = 16
 
 
 def max_stress_divergence(state, params) -> float:
@@ -120,6 +134,61 @@ class StepSplitter:
                 "iteration_factor": self.iteration_factor}
 
 
+@dataclass
+class RelaxationHold:
+    """Holds the mEVP fallback c~ for ``hold_steps`` steps after a solve was redone at it
+    (module docstring). ``held``: the rheology at the fallback c~ (built once). Its state
+    and counts live in the run's Bookkeeping (so checkpoints carry them)."""
+
+    hold_steps: int
+    held: object
+    base_alpha_scale: float
+    growth_limit: int = HOLD_GROWTH_LIMIT
+
+    @classmethod
+    def for_rheology(cls, rheology, hold_steps: int) -> "RelaxationHold | None":
+        """The hold for ``rheology``, or None where it never redoes a solve at a larger c~
+        (not mEVP with the error rule, no fallback c~, or hold_steps 0)."""
+        fallback = getattr(rheology, "fallback_alpha_scale", None)
+        base = getattr(rheology, "alpha_scale", None)
+        if (hold_steps <= 0 or fallback is None or base is None or not fallback > base
+                or getattr(rheology, "method", None) != "mevp" or getattr(rheology, "stopping", None) != "error"):
+            return None
+        return cls(int(hold_steps), replace(rheology, alpha_scale=float(fallback)), float(base))
+
+    def holding(self, book) -> bool:
+        """True when the next viscous-plastic step solves at the fallback c~."""
+        return book.relaxation_hold_left > 0
+
+    def after(self, book, diags, held: bool) -> None:
+        """Update the hold after a viscous-plastic step whose accepted diagnostics are ``diags``."""
+        redone = sum(int(getattr(d, "mevp_fallbacks", 0) or 0) for d in diags)
+        if held:
+            book.held_steps += 1
+            book.relaxation_hold_left -= 1
+            book.relaxation_probe = int(book.relaxation_hold_left == 0)
+            return
+        probe = bool(book.relaxation_probe)
+        book.relaxation_probe = 0
+        if probe:
+            book.hold_probes += 1
+        if redone:
+            if probe:
+                book.hold_probes_redone += 1
+                length = min(2 * book.relaxation_hold_length, self.growth_limit * self.hold_steps)
+            else:
+                length = self.hold_steps
+            book.relaxation_hold_length = book.relaxation_hold_left = length
+            book.hold_starts += 1
+            book.longest_hold = max(book.longest_hold, length)
+        elif probe:
+            book.relaxation_hold_length = self.hold_steps
+
+    def describe(self) -> dict:
+        return {"hold_steps": self.hold_steps, "alpha_scale": self.base_alpha_scale,
+                "fallback_alpha_scale": float(self.held.alpha_scale), "growth_limit": self.growth_limit}
+
+
 def dynamic_records(book) -> dict:
     """run.json entries of the two decisions above, and of retired particles, from the run's counts."""
     out = {"retired_particles": retired_record(book)}
@@ -144,6 +213,20 @@ def dynamic_records(book) -> dict:
             "adapted_steps": book.split_steps, "largest_split": book.largest_split,
             "substeps_run": book.substeps_run, "discarded_iterations": book.discarded_iterations,
             "still_above_after_finest_split": book.split_unresolved}
+    hold = book.skips.get("mevp_fallback_hold")
+    if hold is not None and "hold_steps" in hold:
+        out["mevp_fallback_hold"] = {
+            **hold,
+            "status": "applied" if book.held_steps else "not applied",
+            "reason": (f"after an mEVP solve at c~ {hold['alpha_scale']:g} was redone at its fallback c~ "
+                       f"{hold['fallback_alpha_scale']:g} (stalled above the error bound), the next "
+                       f"numerics.mevp_fallback_hold = {hold['hold_steps']} viscous-plastic steps solve at "
+                       f"{hold['fallback_alpha_scale']:g} directly, then one step tries {hold['alpha_scale']:g} "
+                       f"again (the hold after a redone try twice as long, at most {hold['growth_limit']} times)"),
+            "held_steps": book.held_steps, "holds": book.hold_starts, "probes": book.hold_probes,
+            "probes_redone": book.hold_probes_redone, "longest_hold_steps": book.longest_hold,
+            "redone_solves": book.fallback_solves,
+            "redone_solves_discarded_iterations": book.fallback_discarded_iterations}
     active_set = book.skips.get("mevp_active_set")
     if active_set is not None and "bound_m_s" in active_set:
         iterated, left = book.mevp_active_particle_steps, book.mevp_inactive_particle_steps

@@ -26,6 +26,8 @@ class StepDiagnostics:
     neighbour_count: float = 0.0   # mean neighbours per particle
     mevp_active: int = 0           # particle-substeps iterated by mEVP (its active set)
     mevp_inactive: int = 0         # particle-substeps left at free drift by the active set
+    mevp_fallbacks: int = 0        # mEVP solves redone at the rheology's fallback c~ (stalled or short)
+    mevp_fallback_iterations: int = 0  # iterations of those solves' first attempts (in ``iterations``)
     warnings: list[str] = field(default_factory=list)
 
 

@@ -744,6 +744,10 @@ class DynamicsModel:
             iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history, stats)
             diag.mevp_active += int(stats.get("active", 0))
             diag.mevp_inactive += int(stats.get("inactive", 0))
+            first = int(stats.get("fallback_iterations", 0) or 0)
+            if first:
+                diag.mevp_fallbacks += 1
+                diag.mevp_fallback_iterations += first
         else:
             iterations, residual, warnings = self.rheology.solve(work, dt, self.params, history)
         self.last_residual_history = history[:iterations].copy()
