@@ -149,10 +149,10 @@ class Numerics(_Section):
                     "the error rule (its capped solves are redone at 0.5; the iteration stalls near 0.1-0.15 at 1 km) "
                     "and 0.5 with the increment rule (Kimmritz et al. 2016).")
     mevp_fallback_hold: int = Field(
-        20, ge=0, le=10000,
+        5, ge=0, le=10000,
         description="After an mEVP solve at mevp_alpha_scale stalls and is redone at its fallback c~ 0.5 (the error "
-                    "rule), solve the next this many viscous-plastic steps at 0.5 directly, then try the small c~ "
-                    "again (a hold after a redone try twice as long, up to 16 times; forecast/skips.py; "
+                    "rule), solve the next this many viscous-plastic steps at 0.5 directly (until one meets the "
+                    "error bound before the cap), then try the small c~ again (forecast/skips.py; "
                     "docs/bench/bohai-peak.md); 0: never.")
     evp_subcycles: int = Field(120, ge=10, le=10000, description="EVP subcycles per step (Hunke 1997: 120-240).")
     gradient_correction: bool = Field(

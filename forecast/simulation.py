@@ -140,13 +140,12 @@ class Bookkeeping:
     fallback_solves: int = 0           # mEVP solves redone at the fallback c~ (accepted steps)
     fallback_discarded_iterations: int = 0  # iterations of their first attempts
     relaxation_hold_left: int = 0      # viscous-plastic steps still to solve at the fallback c~ (forecast.skips)
-    relaxation_hold_length: int = 0    # the current hold's length
-    relaxation_probe: int = 0          # 1: the next step tries the small c~ after a hold
+    relaxation_probe: int = 0          # 1: the next step tries the small c~ again after a hold
     held_steps: int = 0
     hold_starts: int = 0
+    holds_ended_early: int = 0         # by a held solve that met the error bound before its cap
     hold_probes: int = 0
     hold_probes_redone: int = 0
-    longest_hold: int = 0
 
     def warn(self, message: str) -> None:
         self.warnings[message] = self.warnings.get(message, 0) + 1

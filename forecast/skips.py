@@ -41,11 +41,11 @@ the step's start, a solve that stalls above the error bound at its fallback c~ (
 the stalled attempt's iterations are lost. Where the ice stays in the state that stalls
 it (the Bohai storm's peak, docs/bench/bohai-peak.md), every step pays them again. So
 after a step with such a redo the next ``numerics.mevp_fallback_hold`` viscous-plastic
-steps solve at the fallback c~ directly (the same solve the redo runs, to the same
-bound); then one step tries the small c~ again. If that probe is redone too, the next
-hold is twice as long (at most ``HOLD_GROWTH_LIMIT`` times the first); a probe that
-converges at the small c~ resets it. Every solve still ends at the error bound, so the
-products change only where a held step would have converged at the small c~.
+steps solve at the fallback c~ directly (the same solve the redo runs, to the same bound
+or cap); then one step tries the small c~ again (redone: another hold). A held solve
+that meets the bound before its cap ends the hold at once: the ice no longer stalls the
+small c~, which then needs fewer iterations. The products change only where a held step
+would have converged at the small c~ (both within the error bound).
 """
 from __future__ import annotations
 
@@ -62,8 +62,6 @@ from forecast.timestep import records as timestep_records, starts_at_multiple
 ITERATION_FACTOR = 4.0
 #: model seconds between evaluations of the stress bound (cheap: one pass over the particles)
 CHECK_EVERY_S = 600.0
-#: the longest hold of the fallback c~, in units of numerics.mevp_fallback_hold (RelaxationHold)
-HOLD_GROWTH_LIMIT = 16
 
 
 def max_stress_divergence(state, params) -> float:
@@ -143,7 +141,6 @@ class RelaxationHold:
     hold_steps: int
     held: object
     base_alpha_scale: float
-    growth_limit: int = HOLD_GROWTH_LIMIT
 
     @classmethod
     def for_rheology(cls, rheology, hold_steps: int) -> "RelaxationHold | None":
@@ -166,27 +163,29 @@ class RelaxationHold:
         if held:
             book.held_steps += 1
             book.relaxation_hold_left -= 1
+            if book.relaxation_hold_left and self.converged(diags):
+                book.relaxation_hold_left = 0
+                book.holds_ended_early += 1
             book.relaxation_probe = int(book.relaxation_hold_left == 0)
             return
-        probe = bool(book.relaxation_probe)
-        book.relaxation_probe = 0
-        if probe:
+        if book.relaxation_probe:
             book.hold_probes += 1
+            book.hold_probes_redone += int(redone > 0)
+        book.relaxation_probe = 0
         if redone:
-            if probe:
-                book.hold_probes_redone += 1
-                length = min(2 * book.relaxation_hold_length, self.growth_limit * self.hold_steps)
-            else:
-                length = self.hold_steps
-            book.relaxation_hold_length = book.relaxation_hold_left = length
+            book.relaxation_hold_left = self.hold_steps
             book.hold_starts += 1
-            book.longest_hold = max(book.longest_hold, length)
-        elif probe:
-            book.relaxation_hold_length = self.hold_steps
+
+    def converged(self, diags) -> bool:
+        """True when every solve of a held step ended below its iteration cap (so at the
+        error bound): each diagnostics' iterations under its substeps times the cap."""
+        cap = int(getattr(self.held, "max_iterations", 0) or 0)
+        return cap > 0 and all(int(getattr(d, "iterations", 0) or 0) < max(1, int(getattr(d, "substeps", 1) or 1)) * cap
+                               for d in diags)
 
     def describe(self) -> dict:
         return {"hold_steps": self.hold_steps, "alpha_scale": self.base_alpha_scale,
-                "fallback_alpha_scale": float(self.held.alpha_scale), "growth_limit": self.growth_limit}
+                "fallback_alpha_scale": float(self.held.alpha_scale)}
 
 
 def dynamic_records(book) -> dict:
@@ -221,10 +220,10 @@ def dynamic_records(book) -> dict:
             "reason": (f"after an mEVP solve at c~ {hold['alpha_scale']:g} was redone at its fallback c~ "
                        f"{hold['fallback_alpha_scale']:g} (stalled above the error bound), the next "
                        f"numerics.mevp_fallback_hold = {hold['hold_steps']} viscous-plastic steps solve at "
-                       f"{hold['fallback_alpha_scale']:g} directly, then one step tries {hold['alpha_scale']:g} "
-                       f"again (the hold after a redone try twice as long, at most {hold['growth_limit']} times)"),
-            "held_steps": book.held_steps, "holds": book.hold_starts, "probes": book.hold_probes,
-            "probes_redone": book.hold_probes_redone, "longest_hold_steps": book.longest_hold,
+                       f"{hold['fallback_alpha_scale']:g} directly (ended early by a held solve that meets the "
+                       f"error bound before its cap), then one step tries {hold['alpha_scale']:g} again"),
+            "held_steps": book.held_steps, "holds": book.hold_starts, "holds_ended_early": book.holds_ended_early,
+            "probes": book.hold_probes, "probes_redone": book.hold_probes_redone,
             "redone_solves": book.fallback_solves,
             "redone_solves_discarded_iterations": book.fallback_discarded_iterations}
     active_set = book.skips.get("mevp_active_set")

@@ -13,7 +13,7 @@ import pytest
 from forecast.pipeline import run_forecast
 from forecast.scene import load_scene
 from forecast.simulation import Bookkeeping
-from forecast.skips import HOLD_GROWTH_LIMIT, RelaxationHold
+from forecast.skips import RelaxationHold
 from solver.rheology import make_rheology
 
 from .test_pipeline import write_scene_folder
@@ -29,47 +29,52 @@ def inputs_dir(tmp_path_factory):
     return write_scene_folder(tmp_path_factory.mktemp("hold"))
 
 
-def _diag(redone: int, first: int = 30):
-    return SimpleNamespace(mevp_fallbacks=redone, mevp_fallback_iterations=first * redone)
+def _diag(redone: int, iterations: int = 500, first: int = 30):
+    return SimpleNamespace(mevp_fallbacks=redone, mevp_fallback_iterations=first * redone,
+                           iterations=iterations + first * redone, substeps=1)
 
 
 def _hold(steps=3):
-    return RelaxationHold(steps, held=SimpleNamespace(alpha_scale=0.5), base_alpha_scale=0.2)
+    return RelaxationHold(steps, held=SimpleNamespace(alpha_scale=0.5, max_iterations=500), base_alpha_scale=0.2)
 
 
-def _advance(hold, book, redone: bool) -> bool:
-    """One viscous-plastic step: True when it ran held; ``redone``: a solve at the small c~ was redone."""
+def _advance(hold, book, redone: bool, held_iterations: int = 500) -> bool:
+    """One viscous-plastic step: True when it ran held. ``redone``: a solve at the small c~
+    would be redone; ``held_iterations``: what a held solve takes (500: the cap)."""
     held = hold.holding(book)
-    hold.after(book, [_diag(0 if held else int(redone))], held)
+    hold.after(book, [_diag(0, held_iterations) if held else _diag(int(redone), 200)], held)
     return held
 
 
-def test_a_redo_holds_the_fallback_then_probes():
+def test_a_redo_holds_the_fallback_then_tries_the_small_relaxation():
     hold, book = _hold(3), Bookkeeping()
     assert not _advance(hold, book, redone=False) and book.relaxation_hold_left == 0
     assert not _advance(hold, book, redone=True)            # redone: the next 3 steps are held
     assert [_advance(hold, book, redone=True) for _ in range(3)] == [True] * 3
     assert book.relaxation_probe == 1 and not hold.holding(book)
-    assert not _advance(hold, book, redone=True)            # the probe is redone: a hold twice as long
-    assert book.relaxation_hold_length == 6 and book.hold_probes_redone == 1
-    assert [_advance(hold, book, redone=True) for _ in range(6)] == [True] * 6
-    assert not _advance(hold, book, redone=False)           # the probe converges: back to the short hold
-    assert book.relaxation_hold_length == 3 and book.relaxation_hold_left == 0 and book.relaxation_probe == 0
+    assert not _advance(hold, book, redone=True)            # the try is redone: held again
+    assert book.relaxation_hold_left == 3 and book.hold_probes_redone == 1
+    assert [_advance(hold, book, redone=False) for _ in range(3)] == [True] * 3
+    assert not _advance(hold, book, redone=False)           # the try converges: no hold
+    assert book.relaxation_hold_left == 0 and book.relaxation_probe == 0
     assert not _advance(hold, book, redone=False)
     assert not _advance(hold, book, redone=True) and book.relaxation_hold_left == 3
-    assert (book.held_steps, book.hold_starts, book.hold_probes, book.hold_probes_redone) == (9, 3, 2, 1)
+    assert (book.held_steps, book.hold_starts, book.hold_probes, book.hold_probes_redone) == (6, 3, 2, 1)
+    assert book.holds_ended_early == 0
 
 
-def test_the_hold_grows_to_its_limit():
-    hold, book = _hold(2), Bookkeeping()
-    lengths = []
+def test_a_held_solve_under_the_cap_ends_the_hold():
+    hold, book = _hold(5), Bookkeeping()
     _advance(hold, book, redone=True)
-    for _ in range(8):
-        while _advance(hold, book, redone=True):
-            pass
-        lengths.append(book.relaxation_hold_length)   # every probe redone
-    assert lengths == [4, 8, 16, 32, 32, 32, 32, 32] and 32 == HOLD_GROWTH_LIMIT * 2
-    assert book.longest_hold == 32
+    assert _advance(hold, book, redone=True, held_iterations=500)   # at the cap: still stalling
+    assert book.relaxation_hold_left == 4
+    assert _advance(hold, book, redone=True, held_iterations=320)   # met the bound before the cap
+    assert book.relaxation_hold_left == 0 and book.holds_ended_early == 1 and book.relaxation_probe == 1
+    assert not _advance(hold, book, redone=False)                   # the next step tries c~ 0.2
+    assert book.hold_probes == 1 and book.hold_probes_redone == 0
+    # a CFL-split step: two solves, each under the cap
+    assert hold.converged([SimpleNamespace(iterations=900, substeps=2)])
+    assert not hold.converged([SimpleNamespace(iterations=1000, substeps=2)])
 
 
 def test_only_the_error_rule_with_a_larger_fallback_holds():
@@ -100,11 +105,11 @@ def test_held_steps_are_the_redo_without_the_stalled_attempt(inputs_dir):
     for k in range(2, 6):
         held.step(k, dt)
         plain.step(k, dt)
-    # steps 1-3 held, step 4 the probe (redone), step 5 held again
+    # steps 1-3 held (at the cap: the hold goes on), step 4 tries c~ 0.2 (redone), step 5 held again
     assert (held.book.held_steps, held.book.fallback_solves, held.book.hold_probes_redone) == (4, 2, 1)
     assert plain.book.fallback_solves == 6 and plain.book.held_steps == 0
     assert plain.book.fallback_discarded_iterations == 6 * 20
-    assert held.book.relaxation_hold_length == 6
+    assert held.book.relaxation_hold_left == 2 and held.book.holds_ended_early == 0
 
 
 def test_run_json_records_the_hold(inputs_dir, tmp_path):
@@ -124,7 +129,7 @@ def test_run_json_records_the_hold(inputs_dir, tmp_path):
 
 def test_bookkeeping_round_trip_keeps_the_hold():
     """Checkpoints carry the hold's state (a resumed run holds where the first left off)."""
-    book = Bookkeeping(relaxation_hold_left=5, relaxation_hold_length=8, relaxation_probe=0, held_steps=3,
+    book = Bookkeeping(relaxation_hold_left=5, relaxation_probe=0, held_steps=3, holds_ended_early=1,
                        skips={"mevp_fallback_hold": _hold(4).describe()})
     again = Bookkeeping.from_dict(json.loads(json.dumps(book.as_dict())))
     assert again.relaxation_hold_left == 5 and again.as_dict() == book.as_dict()
