@@ -149,7 +149,7 @@ class Numerics(_Section):
                     "the error rule (its capped solves are redone at 0.5; the iteration stalls near 0.1-0.15 at 1 km) "
                     "and 0.5 with the increment rule (Kimmritz et al. 2016).")
     mevp_fallback_hold: int = Field(
-        5, ge=0, le=10000,
+        20, ge=0, le=10000,
         description="After an mEVP solve at mevp_alpha_scale stalls and is redone at its fallback c~ 0.5 (the error "
                     "rule), solve the next this many viscous-plastic steps at 0.5 directly (until one meets the "
                     "error bound before the cap), then try the small c~ again (forecast/skips.py; "

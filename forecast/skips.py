@@ -40,7 +40,7 @@ solver iterates at the small c~ of ``numerics.mevp_alpha_scale`` (0.2) and redoe
 the step's start, a solve that stalls above the error bound at its fallback c~ (0.5):
 the stalled attempt's iterations are lost. Where the ice stays in the state that stalls
 it (the Bohai storm's peak, docs/bench/bohai-peak.md), every step pays them again. So
-after a step with such a redo the next ``numerics.mevp_fallback_hold`` viscous-plastic
+after a step with such a redo the next ``numerics.mevp_fallback_hold`` (20) viscous-plastic
 steps solve at the fallback c~ directly (the same solve the redo runs, to the same bound
 or cap); then one step tries the small c~ again (redone: another hold). A held solve
 that meets the bound before its cap ends the hold at once: the ice no longer stalls the
