@@ -35,7 +35,9 @@ solve still ended above the error bound (``forecast_unmet``).
 Every time is taken as wall time and as process CPU time (all threads): on a shared machine the CPU time is the steadier one,
 and CPU / 2 is the wall time of an idle 2-core machine when both threads are busy.
 
-Run one size by hand with ``python -m forecast.bench.scaling N STEPS``.
+Run one size by hand with ``python -m forecast.bench.scaling N STEPS [TURN_LENGTH_M]``
+(TURN_LENGTH_M: the wind turns by pi/2 over this length instead of over the patch, so
+that the deformation scale stays fixed while the patch grows).
 """
 from __future__ import annotations
 
@@ -69,10 +71,12 @@ def _patch(n: int):
     return state
 
 
-def _forcing(state):
+def _forcing(state, turn_length: float | None = None):
+    """10 m/s wind turning by pi/2 over ``turn_length`` (m) along y; None: over the patch
+    (the bench's forcing, whose deformation scale grows with the patch)."""
     from solver.forcing import DynamicsForcing
 
-    size = max(float(state.x.max() - state.x.min()), SPACING_M)
+    size = max(float(state.x.max() - state.x.min()), SPACING_M) if turn_length is None else float(turn_length)
     turn = np.pi / 2 * (state.y - state.y.min()) / size
     z = np.zeros(state.n)
     return DynamicsForcing(10.0 * np.cos(turn), 10.0 * np.sin(turn), z.copy(), z.copy(), z.copy(), z.copy())
@@ -151,9 +155,10 @@ CONFIGURATIONS = (
 )
 
 
-def measure(n: int, steps: int) -> dict:
+def measure(n: int, steps: int, turn_length: float | None = None) -> dict:
     """Time ``steps`` dynamics steps of an n-particle patch, pinned and default iterations,
-    with the solver's defaults and with the forecast's numerics."""
+    with the solver's defaults and with the forecast's numerics; ``turn_length``: see
+    ``_forcing`` (None, the bench's: the wind turns over the patch)."""
     import gc
     import resource
 
@@ -164,11 +169,11 @@ def measure(n: int, steps: int) -> dict:
         model = factory(PINNED[0])
         model.initialise(warm)
         model.step(warm, _forcing(warm), DT)  # loads (or compiles) every kernel once
-    out: dict = {}
+    out: dict = {"turn_length_m": turn_length}
     redo_limit = max(Numerics().mevp_adapt_residual, Numerics().mevp_tolerance)
     for label, factory, iterations in CONFIGURATIONS:
         state = _patch(n)
-        forcing = _forcing(state)
+        forcing = _forcing(state, turn_length)
         model = factory(iterations)
         model.initialise(state)
         model.step(state, forcing, DT)  # first step: allocations at this size
@@ -245,9 +250,11 @@ def cpu_seconds(time_v_output: str) -> float | None:
     return float(user.group(1)) + float(system.group(1))
 
 
-def run_in_process(n: int, steps: int, timeout: float) -> dict:
-    """``measure(n, steps)`` in a child process under /usr/bin/time -v, with its peak memory."""
+def run_in_process(n: int, steps: int, timeout: float, turn_length: float | None = None) -> dict:
+    """``measure(n, steps, turn_length)`` in a child process under /usr/bin/time -v, with its peak memory."""
     command = [sys.executable, "-m", "forecast.bench.scaling", str(n), str(steps)]
+    if turn_length is not None:
+        command.append(repr(float(turn_length)))
     if os.path.exists("/usr/bin/time"):
         command = ["/usr/bin/time", "-v"] + command
     try:
@@ -293,4 +300,4 @@ def scaling_benchmark(quick: bool) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(measure(int(sys.argv[1]), int(sys.argv[2]))))
+    print(json.dumps(measure(int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]) if len(sys.argv) > 3 else None)))
