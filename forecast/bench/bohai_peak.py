@@ -25,6 +25,7 @@ through class-level wrappers of ``ViscousPlastic.solve`` and ``ForecastModel.ste
 from __future__ import annotations
 
 import contextlib
+import gc
 import hashlib
 import os
 import pickle
@@ -115,6 +116,7 @@ def _build(scene_path: Path, overrides, work: Path, writers: bool):
     from forecast.simulation import build_model
 
     scene = load_scene(Path(scene_path), list(overrides))
+    gc.collect()    # close the input files an earlier run left open before they are opened again
     inputs = ingest(scene)
     state, _ = seed(scene, inputs)
     model = build_model(scene, inputs, state)
