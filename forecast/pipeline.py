@@ -19,6 +19,7 @@ same folder resumes from it (bit-identical to an uninterrupted run).
 from __future__ import annotations
 
 import shutil
+from contextlib import ExitStack
 import time as wallclock
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,15 +75,18 @@ def ingest(scene: Scene) -> Inputs:
     bbox = tuple(scene.domain.bbox)
     t0, t1 = _datetime64(scene.start), _datetime64(scene.end)
     projection = LocalProjection.for_bbox(bbox)
-    ice_reader = open_reader(scene.ice.file, "ice", bbox, (t0, t0), required=["sea_ice_area_fraction"])
-    grid = ice_reader.grid(t0)
-    thickness_source = f"{scene.ice.file}"
-    if scene.ice.thickness_file is not None:
-        thick_reader = open_reader(scene.ice.thickness_file, "ice", bbox, (t0, t0),
-                                   variables=["sea_ice_thickness"], required=["sea_ice_thickness"])
-        sampled = thick_reader.get(["sea_ice_thickness"], t0, grid.lon2d, grid.lat2d)["sea_ice_thickness"]
-        grid.thickness = np.asarray(sampled, float)
-        thickness_source = f"{scene.ice.thickness_file}"
+    with ExitStack() as ice_files:               # read at once: closed when the grid is read
+        ice_reader = ice_files.enter_context(
+            open_reader(scene.ice.file, "ice", bbox, (t0, t0), required=["sea_ice_area_fraction"]))
+        grid = ice_reader.grid(t0)
+        thickness_source = f"{scene.ice.file}"
+        if scene.ice.thickness_file is not None:
+            thick_reader = ice_files.enter_context(
+                open_reader(scene.ice.thickness_file, "ice", bbox, (t0, t0),
+                            variables=["sea_ice_thickness"], required=["sea_ice_thickness"]))
+            sampled = thick_reader.get(["sea_ice_thickness"], t0, grid.lon2d, grid.lat2d)["sea_ice_thickness"]
+            grid.thickness = np.asarray(sampled, float)
+            thickness_source = f"{scene.ice.thickness_file}"
     if grid.thickness is None:
         if scene.ice.default_thickness_m is None:
             raise InputError(scene.ice.file, "no sea_ice_thickness in the ice file; give ice.thickness_file "
@@ -95,23 +99,27 @@ def ingest(scene: Scene) -> Inputs:
     atmosphere_required = list(WIND)
     if scene.physics.thermodynamics:
         atmosphere_required.append("air_temperature")
-    atmosphere = open_reader(scene.forcing.atmosphere, "atmosphere", bbox, (t0, t1),
-                             variables=atmosphere_required + (THERMO_OPTIONAL if scene.physics.thermodynamics else []),
-                             required=atmosphere_required)
-    if scene.physics.thermodynamics:
-        thermo_vars = tuple(v for v in THERMO_OPTIONAL if v in atmosphere.variables)
-    readers = {"atmosphere": atmosphere}
-    if scene.forcing.ocean is not None:
-        ocean_required = WATER + ([SSH] if scene.physics.tilt == "ssh" else [])
-        readers["ocean"] = open_reader(scene.forcing.ocean, "ocean", bbox, (t0, t1), required=ocean_required)
-    elif scene.physics.tilt == "ssh":
-        raise SceneError("physics.tilt", 'tilt = "ssh" needs forcing.ocean with sea_surface_height_above_geoid')
-    if scene.forcing.tides is not None:
-        readers["tides"] = open_reader(scene.forcing.tides, "tides", bbox)
-    environment = Environment(readers)
-    environment.require(atmosphere_required + (WATER if len(readers) > 1 else []), t0, t1)
-    land = coast.land_raster(bbox, projection, scene.domain.land, scene.domain.land_cell_m)
-    water = coast.water_geometry(bbox, scene.domain.land)
+    with ExitStack() as forcing_files:           # closed here only if ingest fails
+        atmosphere = forcing_files.enter_context(open_reader(
+            scene.forcing.atmosphere, "atmosphere", bbox, (t0, t1),
+            variables=atmosphere_required + (THERMO_OPTIONAL if scene.physics.thermodynamics else []),
+            required=atmosphere_required))
+        if scene.physics.thermodynamics:
+            thermo_vars = tuple(v for v in THERMO_OPTIONAL if v in atmosphere.variables)
+        readers = {"atmosphere": atmosphere}
+        if scene.forcing.ocean is not None:
+            ocean_required = WATER + ([SSH] if scene.physics.tilt == "ssh" else [])
+            readers["ocean"] = forcing_files.enter_context(
+                open_reader(scene.forcing.ocean, "ocean", bbox, (t0, t1), required=ocean_required))
+        elif scene.physics.tilt == "ssh":
+            raise SceneError("physics.tilt", 'tilt = "ssh" needs forcing.ocean with sea_surface_height_above_geoid')
+        if scene.forcing.tides is not None:
+            readers["tides"] = forcing_files.enter_context(open_reader(scene.forcing.tides, "tides", bbox))
+        environment = Environment(readers)
+        environment.require(atmosphere_required + (WATER if len(readers) > 1 else []), t0, t1)
+        land = coast.land_raster(bbox, projection, scene.domain.land, scene.domain.land_cell_m)
+        water = coast.water_geometry(bbox, scene.domain.land)
+        forcing_files.pop_all()                  # kept open: the environment reads them as the run goes
     provenance = {"sea_ice_area_fraction": grid.source, "sea_ice_thickness": thickness_source}
     return Inputs(projection, environment, grid, thickness_source, land, water, projection.box_extent(bbox, 50),
                   thermo_vars, provenance)
@@ -273,6 +281,7 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
     timings: dict[str, float] = {}
     started = wallclock.perf_counter()
     simulation = None
+    inputs = None
     try:
         meter.report(0.0, "ingest", force=True)
         begin("ingest")
@@ -335,6 +344,9 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
         _keep_only_checkpoint(work)
         _clear_products(out_dir)
         raise
+    finally:
+        if inputs is not None:                   # the forcing files (a service runs many forecasts)
+            inputs.environment.close()
 
 
 def _close_quietly(simulation) -> None:

@@ -73,12 +73,21 @@ def open_reader(path, role: str, bbox: tuple[float, float, float, float] | None 
 def _open_zip(path, role, bbox, time_window, variables, margin_deg, required, mapping, min_tide_amplitude):
     """A zip of NetCDF files (the CDS delivery of ERA5) as one ReaderGroup."""
     folder, members = extract_netcdf_members(path)
-    readers = [_open_file(str(member), role, bbox, time_window, variables, margin_deg, None, mapping,
-                          min_tide_amplitude) for member in members]
-    group = ReaderGroup(path, readers, folder)
+    readers = []
+    try:
+        for member in members:
+            readers.append(_open_file(str(member), role, bbox, time_window, variables, margin_deg, None, mapping,
+                                      min_tide_amplitude))
+        group = ReaderGroup(path, readers, folder)
+    except BaseException:
+        for reader in readers:                    # nothing of a refused archive is left open or unpacked
+            reader.close()
+        folder.cleanup()
+        raise
     missing = [n for n in (required or []) if n not in group.variables]
     if missing:
         found = "; ".join(f"{Path(r.path).name}: {describe_found(r._ds)}" for r in readers if hasattr(r, "_ds"))
+        group.close()
         raise InputError(path, f"missing required variable {missing[0]} (names "
                          f"{', '.join(VARIABLES[missing[0]].product_names)}); found: {found}", variable=missing[0])
     return group
@@ -86,6 +95,15 @@ def _open_zip(path, role, bbox, time_window, variables, margin_deg, required, ma
 
 def _open_file(path, role, bbox, time_window, variables, margin_deg, required, mapping, min_tide_amplitude):
     ds = open_dataset(path)
+    try:
+        return _reader_for(ds, path, role, bbox, time_window, variables, margin_deg, required, mapping,
+                           min_tide_amplitude)
+    except BaseException:
+        ds.close()                                # a refused file is not left open
+        raise
+
+
+def _reader_for(ds, path, role, bbox, time_window, variables, margin_deg, required, mapping, min_tide_amplitude):
     geometry = grid_geometry(ds, path, bbox, margin_deg, require_box=role != "ice")
     if role == "tides":
         with ds:                                  # the constants are read at once

@@ -2,7 +2,9 @@
 product round trips, volume conservation, determinism, restart, cancellation, failures."""
 from __future__ import annotations
 
+import gc
 import json
+import os
 from pathlib import Path
 
 import netCDF4
@@ -498,3 +500,34 @@ def test_iso_times_matches_the_per_record_text(tmp_path):
         got = iso_times(var)
         assert got == [iso_time(var, k) for k in range(5)]
         assert got[1] == "1999-02-08T06:30:00Z" and got[-1] == "1999-02-12T06:00:00Z"
+
+
+def _open_files_under(folder: Path) -> list[str]:
+    """The files under ``folder`` this process holds open (Linux /proc/self/fd)."""
+    held = []
+    for fd in Path("/proc/self/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue                          # closed between the listing and the read
+        if target.startswith(str(folder)):
+            held.append(target)
+    return held
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc/self/fd to list open files")
+def test_no_input_file_is_left_open(scene_dir, tmp_path):
+    # A service runs many forecasts in one worker process: every input file a run opens is
+    # closed when it ends, whether it finished or its inputs were refused, without waiting
+    # for the garbage collector (switched off here) and while the caller keeps the error
+    # (its traceback holds the frames that opened the files).
+    gc.collect()
+    gc.disable()
+    try:
+        run_forecast(fast_scene(scene_dir, "duration_hours=1"), tmp_path / "ok")
+        assert _open_files_under(scene_dir) == []
+        with pytest.raises(InputError, match="does not cover the run") as refused:
+            run_forecast(load_scene(scene_dir / "scene.toml", ["duration_hours=48"]), tmp_path / "gap")
+        assert _open_files_under(scene_dir) == [], refused.value
+    finally:
+        gc.enable()
