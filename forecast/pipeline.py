@@ -19,8 +19,8 @@ same folder resumes from it (bit-identical to an uninterrupted run).
 from __future__ import annotations
 
 import shutil
-from contextlib import ExitStack
 import time as wallclock
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
