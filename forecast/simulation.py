@@ -652,6 +652,22 @@ class Simulation:
             writer.close(self)
 
 
+def stress_solver(rheology: str, numerics):
+    """The solver rheology of a scene's ``physics.rheology`` and ``[numerics]`` (a
+    forecast.scene.Numerics): free drift, or viscous-plastic with the method, stopping rule,
+    bounds, iteration cap and relaxation c~ the numerics give. Raises ValueError for a
+    combination the solver refuses."""
+    from solver.rheology import make_rheology
+
+    if rheology == "free-drift":
+        return make_rheology("free-drift")
+    num = numerics
+    return make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
+                         max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
+                         stopping=num.mevp_stopping, error_tolerance=num.mevp_error_bound(),
+                         alpha_scale=num.mevp_relaxation())
+
+
 def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     """The dynamics model, column model and environment of ``scene`` around ``state``.
 
@@ -677,16 +693,10 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
             earth_rotation=IceParams.earth_rotation if phys.coriolis else 0.0)
     except ValueError as exc:
         raise SceneError("physics", str(exc)) from None
-    if phys.rheology == "free-drift":
-        rheology = make_rheology("free-drift")
-    else:
-        try:
-            rheology = make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
-                                     max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
-                                     stopping=num.mevp_stopping, error_tolerance=num.mevp_error_bound(),
-                                     alpha_scale=num.mevp_relaxation())
-        except ValueError as exc:
-            raise SceneError("numerics", str(exc)) from None
+    try:
+        rheology = stress_solver(phys.rheology, num)
+    except ValueError as exc:
+        raise SceneError("numerics", str(exc)) from None
     dynamics = DynamicsModel(params, rheology, kernel=num.kernel, gradient_correction=num.gradient_correction,
                              land=inputs.land, open_boundary=inputs.open_boundary)
     try:

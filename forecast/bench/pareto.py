@@ -424,22 +424,16 @@ def run_mehlmann_variant(spacing: float, hours: float, dt: float = 1800.0, rheol
     solver is built from them as forecast.simulation builds it (the error rule with its
     bound and c~, the iteration cap, kernel, gradient correction)."""
     from forecast.scene import Numerics
+    from forecast.simulation import stress_solver
     from forecast.verify.dynamics_common import lattice_state, uniform_forcing
     from forecast.verify.dynamics_mehlmann import BOX, mehlmann_params, mehlmann_wind
     from solver.model import DynamicsModel
-    from solver.rheology import make_rheology
 
     num = Numerics(**numerics)
     n_side = int(round(BOX / spacing))
     state = lattice_state(n_side, n_side, spacing,
                           thickness=lambda x, y: 0.3 + 0.005 * (np.sin(0.06e-3 * x) + np.sin(0.03e-3 * y)), lat=90.0)
-    if rheology == "free-drift":
-        solver = make_rheology("free-drift")
-    else:
-        solver = make_rheology("viscous-plastic", method=num.rheology_method, tolerance=num.mevp_tolerance,
-                               max_iterations=num.mevp_max_iterations, evp_subcycles=num.evp_subcycles,
-                               stopping=num.mevp_stopping, error_tolerance=num.mevp_error_bound(),
-                               alpha_scale=num.mevp_relaxation())
+    solver = stress_solver(rheology, num)
     model = DynamicsModel(mehlmann_params(), solver, kernel=num.kernel, gradient_correction=num.gradient_correction,
                           walls=(0.0, 0.0, BOX, BOX))
     model.initialise(state)

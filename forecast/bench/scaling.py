@@ -20,9 +20,9 @@ Each size is measured in two configurations. ``default_*`` (and ``pinned_*``,
 as in every earlier run of this bench. ``forecast_*`` use the forecast's: the stress
 solver, kernel and gradient correction that forecast.simulation.build_model makes from
 the default ``[numerics]`` of forecast.scene (the error rule at 5e-5 m/s, c~ 0.2 with its
-fallback to 0.5 and the stall test, the active set, gradient correction on), taken from a
-model that build_model builds for a small patch (:func:`forecast_dynamics`), so the
-mapping from the scene is the forecast's own; the physics (IceParams) stays the solver's
+fallback to 0.5 and the stall test, the active set, gradient correction on), built by
+the mapping build_model uses (:func:`forecast_dynamics`,
+:func:`forecast.simulation.stress_solver`); the physics (IceParams) stays the solver's
 in both, so the configurations differ by their numerics only. The scene-level steps
 around the solve (the free-drift skip and the redo of a step that ends above
 ``mevp_adapt_residual``, forecast/skips.py) are not run: ``forecast_splitter_would_redo``
@@ -99,17 +99,12 @@ def _model(iterations: int | None):
 def forecast_dynamics():
     """(rheology, kernel, gradient_correction) of the dynamics model that
     forecast.simulation.build_model builds from the default ``[numerics]`` of
-    forecast.scene, for the small patch of forecast.bench.stability_cells (a scene with the
-    forecast defaults: its numerics equal ``forecast.scene.Numerics()``)."""
-    from forecast.bench.stability_cells import Cell, build_forecast_cell, cell_scene
+    forecast.scene (its own mapping, :func:`forecast.simulation.stress_solver`)."""
     from forecast.scene import Numerics
+    from forecast.simulation import stress_solver
 
-    cell = Cell(side=4, hours=1.0)
-    if cell_scene(cell).numerics != Numerics():
-        raise RuntimeError("the stability cell's scene no longer has the default [numerics]")
-    _, model = build_forecast_cell(cell)
-    dynamics = model.dynamics
-    return dynamics.rheology, dynamics.kernel, dynamics.gradient_correction
+    num = Numerics()
+    return stress_solver("viscous-plastic", num), num.kernel, num.gradient_correction
 
 
 def _forecast_model(iterations: int | None):
