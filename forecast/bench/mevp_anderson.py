@@ -60,24 +60,16 @@ class FixedPointMap:
         self.velocity_per_stress = dt / (work.mass_density[:n] * work.smoothing_length[:n])   # m/s per N/m
 
     def run(self, work, iterations, tolerance=1e-30, alpha_scale=None, min_iterations=None):
-        """``pseudo_iterations_half`` on ``work`` in place (error rule, no stall test):
-        (iterations, rms increment, error estimate); relaxation receives alpha_k."""
+        """``pseudo_iterations_half`` on ``work`` in place (error rule, no stall test), as
+        the solve calls it (``ViscousPlastic._run_half``): (iterations, rms increment, error
+        estimate); relaxation receives alpha_k."""
         from solver.rheology import viscous_plastic as vp
 
-        r, w, p = self.rheology, work, self.params
-        bounds, start, split, nb, gx, gy = self.lists
-        return vp.pseudo_iterations_half(
-            vp.MEVP, w.n_real, w.u, w.v, w.u_old, w.v_old, w.mass, w.mass_density,
-            w.smoothing_length, w.floe_thickness, w.strength, w.s11, w.s22, w.s12,
-            w.offsets, w.neighbours, w.mdw_x, w.mdw_y, w.correction, w.corrected,
-            bounds, start, split, nb, gx, gy,
-            w.bx, w.by, w.u_water, w.v_water, w.coriolis, w.water_coefficient,
-            w.cos_turn, w.sin_turn, w.ghost_parent, w.ghost_reflection, self.ghost_offset,
-            p.ellipse_ratio ** -2, p.delta_min, p.replacement_pressure == "cice", self.dt,
-            self.alpha_scale if alpha_scale is None else float(alpha_scale), r.stiffness, r.alpha_min,
-            r.evp_damping, iterations if min_iterations is None else int(min_iterations), int(iterations),
-            float(tolerance), self.history, self.relaxation, self.inactive, bool(r.uniform_alpha), True,
-            self.error_history, float(r.error_exclude), int(r.error_check_every), 0, float(r.stall_factor))
+        return self.rheology._run_half(
+            work, self.dt, self.params, self.lists, self.ghost_offset, vp.MEVP,
+            self.alpha_scale if alpha_scale is None else alpha_scale,
+            iterations if min_iterations is None else min_iterations, iterations, tolerance,
+            self.history, self.relaxation, self.inactive, True, self.error_history)
 
     def state(self, work) -> np.ndarray:
         k = self.active
@@ -90,11 +82,11 @@ class FixedPointMap:
 
 
 def _trimmed_rms(scaled, keep):
-    """The kernel's trimmed E: rms over all, the ``keep`` smallest summed (``_trimmed_rms``)."""
-    if keep >= scaled.size:
-        return float(np.sqrt(np.mean(scaled ** 2)))
-    part = np.partition(scaled, keep - 1)[:keep]
-    return float(np.sqrt(np.sum(part ** 2) / scaled.size))
+    """The kernel's trimmed E (``_trimmed_rms`` of solver.rheology.viscous_plastic): the rms
+    of the ``keep`` smallest of ``scaled``."""
+    from solver.rheology import viscous_plastic as vp
+
+    return float(vp._trimmed_rms(scaled, np.zeros(scaled.size, np.bool_), scaled.size, keep))
 
 
 def anderson(problem: FixedPointMap, depth=5, tolerance=2e-4, max_evaluations=500, stress_weight=0.01,

@@ -1237,6 +1237,26 @@ class ViscousPlastic:
             return None
         return bounds, start, split, nb, gx, gy
 
+    def _run_half(self, work: Workspace, dt: float, params, lists, ghost_offset, code: int, alpha_scale: float,
+                  min_iterations: int, iterations: int, limit: float, history, relaxation, inactive,
+                  on_error: bool, error_history, stall_window: int = 0):
+        """``pseudo_iterations_half`` on ``work`` in place with the half ``lists`` of
+        :meth:`_half_lists`: (iterations done, rms increment, error estimate)."""
+        bounds, start, split, nb, gx, gy = lists
+        return pseudo_iterations_half(
+            code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
+            work.smoothing_length, work.floe_thickness, work.strength,
+            work.s11, work.s22, work.s12,
+            work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
+            bounds, start, split, nb, gx, gy,
+            work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
+            work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
+            params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
+            float(alpha_scale), self.stiffness, self.alpha_min, self.evp_damping,
+            int(min_iterations), int(iterations), float(limit), history, relaxation, inactive,
+            bool(self.uniform_alpha), bool(on_error), error_history, float(self.error_exclude),
+            int(self.error_check_every), int(stall_window), float(self.stall_factor))
+
     def _solve_serial(self, work, dt, params, history, stats, code, iterations, relaxation, ghost_offset, warnings):
         """``solve`` on one thread: the active set, the iterations and the redone solve in one
         compiled call (``solve_serial``); the same kernels, order and arguments as the
@@ -1337,20 +1357,9 @@ class ViscousPlastic:
 
         def run(alpha_scale, stall_window=0):
             if lists is not None:
-                bounds, start, split, nb, gx, gy = lists
-                return pseudo_iterations_half(
-                    code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass, work.mass_density,
-                    work.smoothing_length, work.floe_thickness, work.strength,
-                    work.s11, work.s22, work.s12,
-                    work.offsets, work.neighbours, work.mdw_x, work.mdw_y, work.correction, work.corrected,
-                    bounds, start, split, nb, gx, gy,
-                    work.bx, work.by, work.u_water, work.v_water, work.coriolis, work.water_coefficient,
-                    work.cos_turn, work.sin_turn, work.ghost_parent, work.ghost_reflection, ghost_offset,
-                    params.ellipse_ratio ** -2, params.delta_min, params.replacement_pressure == "cice", dt,
-                    alpha_scale, self.stiffness, self.alpha_min, self.evp_damping,
-                    int(self.min_iterations), iterations, limit, history, relaxation, inactive,
-                    bool(self.uniform_alpha), on_error, error_history, float(self.error_exclude),
-                    int(self.error_check_every), int(stall_window), float(self.stall_factor))
+                return self._run_half(work, dt, params, lists, ghost_offset, code, alpha_scale,
+                                      int(self.min_iterations), iterations, limit, history, relaxation, inactive,
+                                      on_error, error_history, stall_window)
             return kernel(
                 code, work.n_real, work.u, work.v, work.u_old, work.v_old, work.mass_density,
                 work.smoothing_length, work.floe_thickness, work.strength,
