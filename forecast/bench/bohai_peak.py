@@ -25,7 +25,6 @@ through class-level wrappers of ``ViscousPlastic.solve`` and ``ForecastModel.ste
 from __future__ import annotations
 
 import contextlib
-import gc
 import hashlib
 import os
 import pickle
@@ -44,8 +43,8 @@ SCENE = ROOT / "samples" / "bohai_storm" / "scene.toml"
 CAPTURE_BASE = ("duration_hours=24",)
 REPLAY_BASE = ("duration_hours=24", "output.interval_hours=1")
 #: the capture's numerics: the +5 h state of docs/bench/bohai-peak.md (no hold before it)
-CAPTURE_OVERRIDES = ("numerics.mevp_fallback_hold=0",)
 HOLD_OFF = ("numerics.mevp_fallback_hold=0",)
+CAPTURE_OVERRIDES = HOLD_OFF
 STATE_FIELDS = ("x", "y", "u", "v", "floe_thickness", "concentration", "mass", "alive")
 _BOOK_DELTAS = ("solver_iterations", "dynamics_steps", "fallback_solves", "fallback_discarded_iterations",
                 "held_steps", "hold_starts", "holds_ended_early", "hold_probes", "hold_probes_redone",
@@ -116,7 +115,6 @@ def _build(scene_path: Path, overrides, work: Path, writers: bool):
     from forecast.simulation import build_model
 
     scene = load_scene(Path(scene_path), list(overrides))
-    gc.collect()    # close the input files an earlier run left open before they are opened again
     inputs = ingest(scene)
     state, _ = seed(scene, inputs)
     model = build_model(scene, inputs, state)
@@ -124,7 +122,7 @@ def _build(scene_path: Path, overrides, work: Path, writers: bool):
     digest = scene_digest(scene)
     sim, fields, particles, _ = build_simulation(scene, inputs, model, work, digest)
     sim.writers = [fields, particles] if writers else []
-    return scene, model, sim, digest
+    return inputs, model, sim, digest
 
 
 def final_state(model) -> dict[str, np.ndarray]:
@@ -143,7 +141,7 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
-def _per_hour(log, dt: float) -> dict[str, dict]:
+def _per_hour(log, dt: float, held_alpha: float | None) -> dict[str, dict]:
     hours: dict[int, dict] = {}
     for s in log["steps"]:
         h = int(s["iteration"] * dt // 3600)
@@ -154,7 +152,7 @@ def _per_hour(log, dt: float) -> dict[str, dict]:
         row["solves"] += len(solves)
         row["iterations"] += s["accepted"]
         row["redone_solves"] += sum(v["fallback"] > 0 for v in solves)
-        row["held_solves"] += sum(v["alpha"] >= 0.5 and v["fallback"] == 0 for v in solves)
+        row["held_solves"] += sum(v["alpha"] == held_alpha for v in solves)
         row["cpu_s"] += s["cpu"]
     return {str(h): {**r, "cpu_s": round(r["cpu_s"], 2)} for h, r in sorted(hours.items())}
 
@@ -166,12 +164,15 @@ def capture_state(hours: float, path: Path, overrides=(), scene: Path = SCENE) -
     path = Path(path)
     overrides = (*CAPTURE_BASE, *overrides)
     with tempfile.TemporaryDirectory() as work:
-        _, model, sim, digest = _build(scene, overrides, Path(work), writers=False)
+        inputs, model, sim, digest = _build(scene, overrides, Path(work), writers=False)
         sim.stop_iteration = int(round(hours * 3600 / sim.dt))
         t0, c0 = time.perf_counter(), _cpu()
-        with instrumented() as log:
-            sim.run(None, fresh=False)
-        wall, cpu = time.perf_counter() - t0, _cpu() - c0
+        try:
+            with instrumented() as log:
+                sim.run(None, fresh=False)
+            wall, cpu = time.perf_counter() - t0, _cpu() - c0
+        finally:
+            inputs.environment.close()
         arrays, book = sim.checkpoint_state()
         saved = {"arrays": {k: np.array(v, copy=True) for k, v in arrays.items()}, "book": book,
                  "iteration": sim.iteration, "hours": hours, "scene": str(scene), "overrides": list(overrides),
@@ -192,7 +193,7 @@ def replay(state_path: Path, hours: float, out_dir: Path, overrides=(), scene: P
     out_dir = Path(out_dir)
     with open(state_path, "rb") as fh:
         saved = pickle.load(fh)
-    _, model, sim, _ = _build(scene, (*REPLAY_BASE, *overrides), out_dir, writers=True)
+    inputs, model, sim, _ = _build(scene, (*REPLAY_BASE, *overrides), out_dir, writers=True)
     sim.restore(saved["iteration"], saved["arrays"], saved["book"])
     # the run.json entry of the hold describes the replay's numerics, not the capture's
     if model.relaxation_hold is not None:
@@ -203,11 +204,14 @@ def replay(state_path: Path, hours: float, out_dir: Path, overrides=(), scene: P
     book0 = model.book.as_dict()
     load0, utc0 = _load(), _utc()
     t0, c0 = time.perf_counter(), _cpu()
-    with instrumented() as log:
-        sim.run(None, fresh=True)
-    wall, cpu = time.perf_counter() - t0, _cpu() - c0
-    load1, utc1 = _load(), _utc()
-    sim.close()
+    try:
+        with instrumented() as log:
+            sim.run(None, fresh=True)
+        wall, cpu = time.perf_counter() - t0, _cpu() - c0
+        load1, utc1 = _load(), _utc()
+    finally:
+        sim.close()
+        inputs.environment.close()
     book = model.book.as_dict()
     delta = {k: int(book[k] - book0.get(k, 0)) for k in _BOOK_DELTAS}
     state = final_state(model)
@@ -221,7 +225,7 @@ def replay(state_path: Path, hours: float, out_dir: Path, overrides=(), scene: P
         "hold_probes_redone": delta["hold_probes_redone"], "holds_ended_early": delta["holds_ended_early"],
         "split_steps": delta["split_steps"], "splitter_discarded_iterations": delta["discarded_iterations"],
         "hold": book["skips"].get("mevp_fallback_hold"),
-        "per_hour": _per_hour(log, sim.dt),
+        "per_hour": _per_hour(log, sim.dt, model.relaxation_hold.held.alpha_scale if model.relaxation_hold else None),
         "solve_iterations": [v["iterations"] for v in log["solves"]],
         "simulate_cpu_s": round(cpu, 2), "simulate_wall_s": round(wall, 2),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
