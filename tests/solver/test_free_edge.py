@@ -45,8 +45,10 @@ def test_free_edge_state_is_on_the_divergent_side_of_the_ellipse():
     # pure shear (no divergence) gives the ellipse's centre, mean stress -P/2; the edge
     # state's mean stress -P/(1 + e^2) = -0.2 P lies above it, where flow is divergent
     s11, s22, s12, _ = viscous_plastic_stress(1e-6, 0.0, 0.0, -1e-6, P, E ** -2, DELTA_MIN, True)
+    # Delta ~ 1e-6 >> Delta_min: plastic, on the ellipse exactly; rel 1e-12 leaves float64 (fastmath) rounding
     assert 0.5 * (s11 + s22) == pytest.approx(-0.5 * P, rel=1e-12)
     divergence = 0.375 * 2e-6
     s11, s22, s12, _ = viscous_plastic_stress(1e-6 + divergence / 2, 0.0, 0.0, -1e-6 + divergence / 2,
                                               P, E ** -2, DELTA_MIN, True)
+    # plastic too (Delta ~ 1e-6): rounding only, as above
     assert 0.5 * (s11 + s22) == pytest.approx(-P / (1.0 + E ** 2), rel=1e-12)

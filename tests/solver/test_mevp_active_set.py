@@ -81,12 +81,14 @@ def test_bound_holds_for_the_converged_stress():
     quiet = np.array([not compact[k] and (work.neighbours[work.offsets[k]:work.offsets[k + 1]] < n).all()
                       and not compact[work.neighbours[work.offsets[k]:work.offsets[k + 1]]].any() for k in range(n)])
     assert quiet.sum() >= 4
+    # 1e-5 and 0.1: a factor 4 above and 7 below those measured values
     assert bound[quiet].max() < 1e-5 and bound[compact].min() > 0.1
 
 def test_inactive_particles_are_free_drift_with_consistent_stress():
     model, rheology, work = _workspace(1e-4, max_iterations=3000)
     active, inactive, bound = rheology.active_set(work, DT, model.params)
     assert 0 < inactive.size < work.n_real
+    # 1e-4 is the active_set_bound given to _workspace: the split's own threshold, compared exactly
     assert (bound[inactive] <= 1e-4).all() and (bound[active] > 1e-4).all()
     n = work.n_real
     u_free = work.u_old.copy()
@@ -96,6 +98,7 @@ def test_inactive_particles_are_free_drift_with_consistent_stress():
     stats = {}
     iterations, residual, warnings = rheology.solve(work, DT, model.params, stats=stats)
     assert stats["inactive"] == inactive.size and stats["active"] == active.size
+    # the solve's bounds come from the same kernels as active_set's (bit-identical): exact under approx's default
     assert stats["largest_inactive_bound"] == pytest.approx(bound[inactive].max())
     assert residual < rheology.tolerance and not warnings
     # the same free-drift update (same Newton iteration), compiled with other fast-math flags:

@@ -153,6 +153,7 @@ def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, f
     active_parent[inactive] = False
     active_parent = active_parent[parent]
     assert active_parent.any()
+    # the stress mirror is 3-term sums of products plus the body-force term: ~1e-16 rounding, so 1e-14 as above
     for name, mirrored in (("s11", s11), ("s22", s22), ("s12", s12)):
         np.testing.assert_allclose(half[name][n:][active_parent], mirrored[n:][active_parent], rtol=0,
                                    atol=1e-14 * np.abs(half[name]).max(), err_msg=name)

@@ -92,6 +92,7 @@ def test_increment_rule_is_the_default_and_unchanged(case):
     the rule written out (tolerance on history)."""
     assert make_rheology("viscous-plastic").stopping == "increment"
     w, done, residual, _, stats, history = _solve(case, tolerance=1e-5)
+    # 1e-5 is the tolerance handed to the solve: the stopping rule itself, compared exactly
     assert residual < 1e-5 and np.all(history[:done - 1] >= 1e-5)
     assert np.isnan(stats["error_estimate"])
 
@@ -103,6 +104,7 @@ def test_trimmed_estimate_stops_no_later(case):
     _, done_all, _, _, _, _ = _solve(case, stopping="error", error_tolerance=1e-4, error_exclude=0.0)
     _, done, _, warnings, stats, _ = _solve(case, stopping="error", error_tolerance=1e-4, error_exclude=0.1)
     assert done <= done_all and not warnings
+    # 1e-4 is the error_tolerance handed to the solve: the stopping rule itself
     assert stats["error_estimate"] < 1e-4
     if done < done_all:
         assert done % 10 == 0
@@ -122,6 +124,7 @@ def test_serial_and_parallel_agree(case):
             numba.set_num_threads(before)
     one, two = results[0][4]["error_history"], results[1][4]["error_history"]
     assert one.shape == two.shape == (30,)
+    # 1e-9: reordered reductions grown over 30 iterations, far below a changed alpha's 1e-2 (docstring)
     assert np.all(np.abs(one - two) <= 1e-9 * one)
 
 

@@ -79,6 +79,7 @@ def test_diagnostics_serialise_for_the_run_record():
     diag = make_thermo("multi-layer", ThermoParams(), 2).step(state, uniform_forcing(2, -5.0, humidity=1e-3), 600.0)
     record = diag.as_dict()
     assert record["melted_out_count"] == 0 and isinstance(record["budget_residual_relative"], float)
+    # budget_residual is external minus the three terms, so re-adding them rounds to a few ulp of the largest: 1e-12
     assert diag.external_heat == pytest.approx(
         diag.phase_change + diag.sensible_storage + diag.heat_to_ocean + diag.budget_residual, rel=1e-12)
 

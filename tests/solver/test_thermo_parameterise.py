@@ -41,6 +41,7 @@ def test_bohai_february_noon_elevation():
 
 
 def test_zillman_and_laevastu_closed_forms():
+    # the code's 1.085 + 0.10 and 1 - 0.6 round to the literals 1.185 and 0.4: exact here, rel 1e-14 (~45 ulp) is spare
     assert zillman_clear_sky_shortwave(1.0, 0.0) == pytest.approx(SOLAR_CONSTANT / 1.185, rel=1e-14)
     assert zillman_clear_sky_shortwave(-0.3, 500.0) == 0.0
     assert zillman_clear_sky_shortwave(0.5, 500.0) < zillman_clear_sky_shortwave(0.5, 0.0)
@@ -49,6 +50,7 @@ def test_zillman_and_laevastu_closed_forms():
 
 
 def test_koenig_langlo_longwave():
+    # 0.765 + 0.22 and -10 + 273.15 round to these literals; numpy's and Python's x**4 may differ by an ulp: rel 1e-14
     assert koenig_langlo_longwave(-10.0, 0.0) == pytest.approx(0.765 * STEFAN_BOLTZMANN * 263.15 ** 4, rel=1e-14)
     assert koenig_langlo_longwave(-10.0, 1.0) == pytest.approx(0.985 * STEFAN_BOLTZMANN * 263.15 ** 4, rel=1e-14)
 
@@ -56,6 +58,7 @@ def test_koenig_langlo_longwave():
 def test_humidity_from_relative_humidity():
     q = humidity_from_relative(np.array([-10.0, 5.0]), 0.9)
     e_ice = 611.15 * np.exp(22.452 * -10 / (272.55 - 10))
+    # the same Buck formula and operations in another order: a few ulp, inside rel 1e-14
     assert q[0] == pytest.approx(0.622 * 0.9 * e_ice / (101325 - 0.378 * 0.9 * e_ice), rel=1e-14)
     assert q[1] > q[0]
 
@@ -78,6 +81,7 @@ def test_fill_missing_without_cloud_uses_a_stated_constant():
     forcing = ThermoForcing(air_temperature=np.full(2, -6.0), wind_speed=np.full(2, 5.0))
     filled, notes = fill_missing(forcing, 40.6, 121.8, np.datetime64("1999-02-08T04:00:00"))
     assert any("cloud_fraction" in s and "0.5" in s for s in notes)
+    # fill_missing calls this same function at cloud 0.5: exact under approx's default rel 1e-6
     assert filled.longwave_down == pytest.approx(koenig_langlo_longwave(-6.0, 0.5))
 
 

@@ -37,11 +37,13 @@ def test_saturation_humidity_matches_buck_and_its_derivative():
 def test_albedo_ramps_from_ocean_to_ice_and_drops_when_melting():
     p = ThermoParams().packed()
     params = ThermoParams()
+    # the ramp is exactly 0 (h = 0) or clipped to 1 (h = 1 > ahmax): exact; abs 1e-15 is a few ulp of an albedo
     assert ice_albedo(0.0, False, p) == pytest.approx(params.albedo_ocean, abs=1e-15)
     assert ice_albedo(1.0, False, p) == pytest.approx(params.albedo_ice, abs=1e-15)
     assert ice_albedo(1.0, True, p) == pytest.approx(params.albedo_melting_ice, abs=1e-15)
     half = ice_albedo(0.1, False, p)
     ramp = math.atan(0.4) / math.atan(1.2)
+    # the kernel's formula, numba-compiled, against math.atan: a few ulp at most, inside rel 1e-12
     assert half == pytest.approx(params.albedo_ocean * (1 - ramp) + params.albedo_ice * ramp, rel=1e-12)
 
 
@@ -71,6 +73,8 @@ def test_zero_layer_surface_clamps_at_melting_point_and_melts_from_the_top():
 def test_beer_absorption_sums_to_the_penetrating_flux():
     absorbed = np.empty(5)
     transmitted = beer_absorption(50.0, 1.5, 0.06, absorbed)
+    # the same exponent (-1.5 x 5 x 0.06 rounds as -1.5 x 0.3), numba's exp against math.exp: a few ulp at most;
+    # the layer sum telescopes to 50 up to 6 roundings
     assert transmitted == pytest.approx(50.0 * math.exp(-1.5 * 0.3), rel=1e-12)
     assert absorbed.sum() + transmitted == pytest.approx(50.0, rel=1e-13)
     assert np.all(np.diff(absorbed) < 0.0)  # Beer's law: less absorbed deeper down
@@ -81,6 +85,7 @@ def test_remap_conserves_heat_content():
     temperature = np.array([-8.0, -6.0, -5.0, -3.0, -1.6])
     new = np.empty(4)
     total = remap_layers(thickness, temperature, 5, new)
+    # total is 4 float additions (a few ulp); the heat content re-sums ~10 products and stops within 1e-15 of total
     assert total == pytest.approx(0.2, rel=1e-14)
     assert (new * total / 4).sum() == pytest.approx((thickness * temperature).sum(), rel=1e-13)
     assert np.all(np.diff(new) > 0.0)
@@ -102,6 +107,7 @@ def test_hibler_melt_rule_is_the_exact_solution_of_its_ode():
         hbar += dh
     assert a_exact == pytest.approx(a, rel=1e-10)  # RK4 with 2000 steps: error ~1e-13
     assert a_exact * h_exact == pytest.approx(new_mean, rel=1e-14)
+    # exact: growth returns A and hbar' / A unchanged; approx's default rel 1e-6 absorbs nothing
     assert melt_concentration(0.8, 0.2, 0.3) == pytest.approx((0.8, 0.3 / 0.8))  # growth keeps A
 
 
@@ -139,6 +145,7 @@ def test_open_water_freezes_and_raises_concentration(model):
     if model == "multi-layer":
         enthalpy = params.ice_density * (params.latent_heat - params.heat_capacity * params.freezing_point)
     expected = -0.5 * loss * 600.0 / enthalpy * 4.0e6
+    # the kernel's and this independent evaluation of the same flux differ by rounding (few ulp, some cancellation)
     assert diag.new_ice_volume == pytest.approx(expected, rel=1e-12)
     assert state.concentration[0] > 0.5
 
@@ -162,6 +169,7 @@ def test_cell_area_overrides_particle_area():
     forcing = uniform_forcing(2, -10.0, wind_speed=4.0, humidity=1e-3)
     make_thermo("zero-layer", ThermoParams(), 2).step(state, forcing, 600.0, cell_area=np.array([1e6, 3e6]))
     ratio = state.mass[1] / state.mass[0]
+    # the two particles differ only in cell area: m = rho A h area, a ratio of two products, a few ulp
     assert ratio == pytest.approx(3.0, rel=1e-12)
 
 
