@@ -116,12 +116,14 @@ def test_land_none_is_all_water():
     assert raster.land.sum() == 0
     assert np.all(raster.distance >= 1e9)
     assert coast.land_geometry(LIAODONG, "none").is_empty
+    # the bbox's sides 122.5 - 120.9 and 41.0 - 39.9 round to ~1e-14 relative: approx's default rel 1e-6 absorbs it
     assert coast.water_geometry(LIAODONG, "none").area == pytest.approx(1.6 * 1.1)
 
 
 def test_water_geometry_is_box_minus_land():
     water = coast.water_geometry(LIAODONG)
     land = coast.land_geometry(LIAODONG, margin_deg=0.0)
+    # float64 rounding of GEOS's overlay vertices and shoelace areas over the coastline's many vertices: 1e-9 is ample
     assert water.area + land.area == pytest.approx(1.6 * 1.1, rel=1e-9)
     assert water.contains(shapely.Point(121.82, 40.62))
     assert not water.contains(shapely.Point(122.40, 40.60))

@@ -107,6 +107,7 @@ def test_ocean_readers_take_turns_in_time_and_tides_add(tmp_path):
     u, _, _, _ = env.water_velocity(late, LON, LAT)
     expected = second.get([EAST], late, LON, LAT)[EAST] + tides.get([EAST], late, LON, LAT)[EAST]
     # a plain sum of the second ocean reader and the tides
+    # the same two terms summed: exact, atol 1e-15 is a few ulp of currents of order 1 m/s
     np.testing.assert_allclose(u, expected, atol=1e-15)
     with pytest.raises(InputError, match=r"first.nc, .*second.nc.*the files cover .* \.\. 1999-02-09T06:00:00Z"):
         env.require([EAST], START, START + 40 * HOUR)

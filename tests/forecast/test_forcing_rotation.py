@@ -52,4 +52,5 @@ def test_dynamics_forcing_rotates_the_alive_particles_and_zeroes_the_rest():
     assert forcing.dudt_water[1] == 0.0 and forcing.dudt_water[0] == 121.0e-6
     alive[2] = False                      # a particle retires: the kept cos/sin are not reused
     forcing = model.dynamics_forcing(np.datetime64("1999-02-08T06:01"), lon, lat, angle)
+    # 1e-15 as above: cos(-pi/2) is 6e-17
     np.testing.assert_allclose(forcing.u_air, [3.0, 0.0, 0.0, 4.0], atol=1e-15)

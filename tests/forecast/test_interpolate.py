@@ -72,6 +72,7 @@ def test_points_beyond_the_grid_take_the_edge_value():
     values, _ = _sample(field, field, 0.0, lon, lat)
     edge_lon = np.clip(lon, lon2d.min(), lon2d.max())
     edge_lat = np.clip(lat, lat2d.min(), lat2d.max())
+    # clamped to the edge nodes, bilinear weights reproduce a bilinear field exactly: rounding of values < 10, ~1e-15
     np.testing.assert_allclose(values[0], bilinear_function(edge_lon, edge_lat), atol=1e-12)
 
 
@@ -87,6 +88,7 @@ def test_several_variables_share_the_weights():
     fields = np.stack([bilinear_function(lon2d, lat2d), 2 * bilinear_function(lon2d, lat2d) - 1])
     lon, lat = np.array([119.13, 122.71]), np.array([38.4, 40.9])
     values, _ = _sample(fields, fields, 0.0, lon, lat)
+    # both fields use the same weights, and sampling is linear in the field: rounding of values < 20, ~1e-15
     np.testing.assert_allclose(values[1], 2 * values[0] - 1, atol=1e-12)
 
 

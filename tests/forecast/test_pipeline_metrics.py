@@ -25,6 +25,7 @@ def test_iiee_of_shifted_squares():
 def test_sps_of_one_member_is_the_iiee():
     rng = np.random.default_rng(0)
     forecast, truth = rng.uniform(0, 1, (20, 20)), rng.uniform(0, 1, (20, 20))
+    # exact: with one member (P - O)^2 is 0 or 1, so both are whole numbers of 2e6 m2 cells / 1e6; rel 1e-12 is spare
     assert spatial_probability_score(forecast[None], truth, 2e6) == pytest.approx(
         integrated_ice_edge_error(forecast, truth, 2e6).iiee_km2, rel=1e-12)
 

@@ -67,6 +67,7 @@ def test_uniform_ice_volume_matches_the_box_area(open_sea, spacing):
         cell_area = np.array([_box_area_m2((a - 0.01, b - 0.01, a + 0.01, b + 0.01), n=20) for a, b in zip(lon, lat)])
     else:
         cell_area = np.full(state.n, 2000.0**2)
+    # 1e-4: the local projection's area scale, as said above
     interior = np.isclose(state.mass, 900.0 * 0.8 * 0.3 * cell_area, rtol=1e-4)
     assert interior.mean() > 0.9
     # the grid's cells tile the box here, so the cell sum agrees too
@@ -145,6 +146,7 @@ def test_descending_latitude_and_0_360_longitude_seed_the_same(open_sea):
     a, ra = seed_particles(lon2d, lat2d, concentration, thickness, OPEN_SEA, 3000.0, 0.15, land, projection)
     b, rb = seed_particles((lon2d + 360.0)[::-1], lat2d[::-1], concentration[::-1], thickness[::-1], OPEN_SEA,
                            3000.0, 0.15, land, projection)
+    # the sampler re-orients the flipped grid and wraps 0-360 back: equal (measured); 1e-12 spares the wrap's ulps
     np.testing.assert_allclose(b.mass, a.mass, rtol=1e-12)
     assert rb.seeded_volume_m3 == pytest.approx(ra.seeded_volume_m3, rel=1e-12)
 
@@ -157,7 +159,9 @@ def test_initial_velocity_is_rotated_to_the_projection(open_sea):
                               u_east=0.1 * ones, v_north=np.zeros(lon2d.shape))
     lon, lat = projection.inverse(state.x, state.y)
     angle = projection.vector_rotation(lon, lat)
+    # a rotation keeps |u| to a few ulp (measured 2e-16): 1e-9 is loose; anything but a rotation errs far more
     np.testing.assert_allclose(np.hypot(state.u, state.v), 0.1, rtol=1e-9)
+    # vector_rotation is a chord of 1e-4 deg (9 m): pyproj's ~1e-9 m rounding gives ~1e-10 rad (measured 2e-10)
     np.testing.assert_allclose(np.arctan2(state.v, state.u), angle, atol=1e-9)
 
 
@@ -261,5 +265,7 @@ def test_box_given_in_0_360_longitudes():
         results.append(seed_particles(lon2d, lat2d, 0.8 * ones, 0.3 * ones, box, 5000.0, 0.15, land, projection))
     (a, ra), (b, rb) = results
     assert a.n == b.n > 0
+    # the same meridian either way: equal (measured 0); 1e-9 spares the rounding of longitudes shifted by 360
     assert rb.seeded_volume_m3 == pytest.approx(ra.seeded_volume_m3, rel=1e-9)
+    # box edges cut 5 km cells at 1 km sub-samples: up to 0.5 km x 300 km of 5,300 km2 (3 %), measured 0.6 %
     assert ra.seeded_volume_m3 == pytest.approx(0.8 * 0.3 * _box_area_m2(west), rel=0.01)

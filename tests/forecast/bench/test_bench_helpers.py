@@ -15,6 +15,7 @@ TIME_V = ("\tCommand being timed: \"python x.py\"\n\tUser time (seconds): 12.50\
 
 def test_time_v_parsing():
     assert peak_rss_mb(TIME_V) == 1024.0
+    # 12.50 + 0.75 are exact binary fractions and so is their sum: abs 1e-12 only guards the parse
     assert cpu_seconds(TIME_V) == pytest.approx(13.25, abs=1e-12)
     assert peak_rss_mb("no report") is None and cpu_seconds("") is None
 

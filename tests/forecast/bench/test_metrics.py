@@ -36,6 +36,7 @@ def test_rms_error_counts_only_ice_cells():
     a = np.array([[0.0, 1.0], [np.nan, 0.5]])
     b = np.array([[0.0, 0.0], [np.nan, 0.5]])
     # two ice cells, differences 1 and 0
+    # the same sqrt of mean(1, 0): exact; rel 1e-15 is ~5 ulp
     assert rms_error(a, b) == pytest.approx(math.sqrt(0.5), rel=1e-15)
     assert rms_error(b * 0, b * 0) == 0.0
     with pytest.raises(ValueError, match="shape"):
@@ -56,14 +57,17 @@ def test_rms_error_defined_skips_cells_undefined_in_either_field():
 
 def test_great_circle_quarter_meridian_and_endpoint_mean():
     # pole to equator is a quarter of the circumference
+    # haversine: arcsin(sqrt(sin^2(pi/4))) = pi/4 to a few ulp; rel 1e-12 is spare
     assert great_circle_km(0.0, 0.0, 0.0, 90.0) == pytest.approx(math.pi / 2 * EARTH_RADIUS_KM, rel=1e-12)
     one_degree = math.pi / 180 * EARTH_RADIUS_KM
     lon = np.array([0.0, 10.0, np.nan])
     lat = np.array([1.0, 0.0, 0.0])
     err = endpoint_error_km(lon, lat, np.zeros(3) + [0.0, 10.0, 5.0], np.zeros(3))
     # particle 3 is retired in one run and left out: mean of 1 degree and 0
+    # a one-degree haversine and a mean of two: a few ulp, rel 1e-12
     assert err == pytest.approx(one_degree / 2, rel=1e-12)
 
 
 def test_series_rms():
+    # mean of [0, 4, 0] is 4.0/3 then one sqrt, the same two roundings as the reference: rel 1e-15 is ~5 ulp
     assert series_rms([1.0, 2.0, np.nan], [1.0, 0.0, 0.0]) == pytest.approx(math.sqrt(4 / 3), rel=1e-15)

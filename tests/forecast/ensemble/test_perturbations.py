@@ -100,6 +100,7 @@ def test_translation_is_exact_for_linear_fields_and_integer_shifts():
     interior = (slice(3, -3), slice(3, -3))
     # bilinear interpolation reproduces a linear field; f'(x) = f(x - d)
     expected = linear - 0.002 * 1700.0 + 0.001 * (-900.0)
+    # values up to ~80: map_coordinates' rounding and the division by a weight of 1 leave ~1e-13; 1e-9 is spare
     assert moved[interior] == pytest.approx(expected[interior], abs=1e-9)
     step = np.where(x2d >= 20000.0, 1.0, 0.0)
     step[20, 10] = np.nan
@@ -123,6 +124,7 @@ def test_perturbed_ice_grid_offsets_ice_cells_and_keeps_land():
     member = perturbed_ice_grid(grid, projection, p, 0.15)
     assert np.array_equal(np.isnan(member.concentration), ~valid)
     ice = concentration > 0
+    # 0.6 + 0.1 rounds to 0.7, 0.3 x 1.5 to an ulp off 0.45: abs 1e-12 absorbs that
     assert member.concentration[ice] == pytest.approx(0.7, abs=1e-12)
     assert np.all(member.concentration[valid & ~ice] == 0.0)     # open water gains no ice
     assert member.thickness[ice] == pytest.approx(0.45, abs=1e-12)
@@ -174,6 +176,7 @@ def test_perturbed_settings_outside_the_scene_bounds_are_refused():
 
     scene, _ = load_ensemble_scene(SEED)
     member = perturb_scene(scene, MemberPerturbation(4, air_drag_factor=1.5, water_drag_factor=0.5))
+    # one float64 product each (1.2e-3 x 1.5, 5.5e-3 x 0.5): approx's default rel 1e-6 absorbs its last-bit rounding
     assert member.physics.air_drag == pytest.approx(1.8e-3) and member.physics.water_drag == pytest.approx(2.75e-3)
     assert member.output.checkpoint_interval_hours == 0.0 and scene.physics.air_drag == 1.2e-3
     with pytest.raises(SceneError, match="member 4 draws physics.air_drag") as info:

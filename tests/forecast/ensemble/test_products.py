@@ -41,6 +41,7 @@ def test_mean_spread_probability_by_hand():
     assert np.isnan(v["siconc_mean"][0, 0])                          # land
     assert v["siconc_mean"][0, 1] == pytest.approx(0.4 / 3, rel=1e-6)   # float32 inputs: 1e-6
     assert v["siconc_spread"][0, 1] == pytest.approx(np.std([0.1, 0.3, 0.0], ddof=1), rel=1e-6)
+    # a mean of 3 booleans is (count) / 3 in float64, as 1 / 3 is: exact under approx's default rel 1e-6
     assert v["ice_probability"][0, 1] == pytest.approx(1 / 3)         # only 0.3 is above 0.15
     assert v["ice_probability"][1, 0] == 1.0
     assert v["ice_probability"][1, 1] == pytest.approx(2 / 3)         # 0.2 and 0.4 (0.0 is not)
@@ -62,14 +63,17 @@ def test_platform_probabilities_and_quantiles():
 
     entry, = platform_products(_three(), Scene(), [0.0, 0.5, 1.0])
     # arrivals at output index 1, 2 and never: P(arrived by t) = 0, 1/3, 2/3
+    # the series are rounded to 6 decimals: abs 1e-6
     assert entry["series"]["probability_arrived"] == pytest.approx([0.0, 1 / 3, 2 / 3], abs=1e-6)
     assert entry["series"]["probability_ice"] == pytest.approx([0.0, 1 / 3, 2 / 3], abs=1e-6)
+    # means of 3 booleans and the median of (0.3, 0.4, 0.0), a whole index: exact under approx's default rel 1e-6
     assert entry["probability_of_arrival"] == pytest.approx(2 / 3)
     assert entry["load_mn"] == {"q0": 0.0, "q0.5": 1.0, "q1": 2.0}
     assert entry["max_thickness_m"]["q0.5"] == pytest.approx(0.3)
     assert entry["risk_level_probability"]["none"] == pytest.approx(1 / 3)
     assert entry["series"]["time"][1] == "1999-02-08T07:00:00Z"
     # thickness at the site at the last time: 0.3 (member 0), 0.4 (member 1), 0 (no ice)
+    # the median of three values is the middle one, rounded to 6 decimals: exact under approx's default rel 1e-6
     assert entry["series"]["thickness_m_quantiles"]["q0.5"][2] == pytest.approx(0.3)
 
 

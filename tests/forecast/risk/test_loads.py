@@ -44,6 +44,7 @@ def test_cone_bending_hand_calculation():
     assert est.parameters["Z_m"] == pytest.approx(5.0, rel=1e-12)
     assert est.parameters["breaking_mn"] == pytest.approx(0.1012178, rel=1e-5)
     assert est.parameters["ride_up_mn"] == pytest.approx(0.3367360, rel=1e-5)
+    # 1e-5: the hand values above are given to 6-7 figures
     assert est.force_mn == pytest.approx(0.437954, rel=1e-5)
     assert math.isinf(slope_factor(80.0, 0.3)), "a slope steeper than atan(1/mu) locks"
 
@@ -73,6 +74,7 @@ def test_assessment_uses_design_ice_and_flags_vibration():
     series = _series([0.0, 0.5, 0.9], [np.nan, 0.30, 0.35], [np.nan, 0.2, 0.4])
     entry = assess_platform(vertical, series, 900.0, 1026.0)
     assert entry["first_arrival"] == "1999-02-08T07:00:00Z"
+    # the largest input values passed through float(): exact under approx's default rel 1e-6
     assert entry["max_thickness_m"] == pytest.approx(0.35)
     assert entry["max_drift_speed_m_s"] == pytest.approx(0.4)
     expected = iso19906_vertical(0.35, 1.5).force_mn / iso19906_vertical(0.5, 1.5).force_mn

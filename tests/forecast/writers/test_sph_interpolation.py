@@ -32,6 +32,7 @@ def test_uniform_lattice_reproduces_uniform_ice(kernel, ratio):
     out = sample_particles(np.array([0.0, 300.0, -2500.0]), np.array([0.0, 700.0, 1200.0]), x, y, np.full(n, ratio * d),
                            np.full(n, RHO * hbar * d * d), np.full(n, h), np.full(n, 0.2), np.full(n, -0.1),
                            np.ones(n, bool), RHO, kernel)
+    # 3e-3: the kernels' lattice-summation error bound of the docstring
     assert np.allclose(out["mean_thickness"], hbar, rtol=3e-3)
     assert np.allclose(out["concentration"], hbar / h, rtol=3e-3)
     assert np.allclose(out["floe_thickness"], h, rtol=1e-12), "mass-weighted mean of a constant is exact"
@@ -47,6 +48,7 @@ def test_ridging_rule_caps_concentration():
     out = sample_particles(np.zeros(1), np.zeros(1), x, y, np.full(n, d), np.full(n, RHO * 0.5 * d * d),
                            np.full(n, 0.3), np.zeros(n), np.zeros(n), np.ones(n, bool), RHO)
     assert out["concentration"][0] == 1.0
+    # exact: the rule is fmax(h, hbar), which returns hbar itself; approx's default rel 1e-6 absorbs nothing
     assert out["floe_thickness"][0] == pytest.approx(out["mean_thickness"][0])
 
 
@@ -78,6 +80,7 @@ def test_kernel_smaller_than_the_grid_falls_back_to_the_nearest_cell():
     out = grid_particles(grid, lon, lat, x, y, np.array([50.0]), np.array([1e9]), np.array([0.3]), np.zeros(1),
                          np.zeros(1), np.ones(1, bool), RHO)
     assert np.count_nonzero(out.mean_thickness) == 1
+    # one particle into one cell: m / area, then x area / rho, a few ulp of relative error
     assert out.volume_error < 1e-12
 
 
@@ -87,6 +90,7 @@ def test_cell_areas_sum_to_the_box_area():
     grid = OutputGrid.for_bbox(BBOX, 0.05, projection)
     radius = 6371008.8
     exact = radius ** 2 * np.deg2rad(BBOX[2] - BBOX[0]) * (np.sin(np.deg2rad(BBOX[3])) - np.sin(np.deg2rad(BBOX[1])))
+    # rounding of 20 differences of sines at 0.05 deg (cancellation ~1e-13 each): measured 4e-14
     assert grid.cell_area.sum() * grid.lon.size == pytest.approx(exact, rel=1e-12)
 
 
