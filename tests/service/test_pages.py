@@ -122,6 +122,7 @@ def test_coastline_of_a_forecast_is_its_box_widened(server):
     by_forecast = server.client.get("/v1/coastline", params={"forecast": server.forecast_id}).json()
     lon_min, lat_min, lon_max, lat_max = scene()["domain"]["bbox"]
     margin = max(0.5, 0.5 * max(lon_max - lon_min, lat_max - lat_min))   # pages.COAST_MARGIN_DEG, _FRACTION
+    # the server does the same arithmetic and str()s it, which round-trips: exact under approx's default rel 1e-6
     assert by_forecast["bbox"] == pytest.approx([lon_min - margin, lat_min - margin, lon_max + margin, lat_max + margin])
     by_box = server.client.get("/v1/coastline", params={"bbox": ",".join(map(str, by_forecast["bbox"]))}).json()
     assert by_box["features"] == by_forecast["features"]
@@ -197,8 +198,10 @@ def test_map_particles_are_the_products_values(server):
     # float32 on the wire: 1e-5 degree (about 1 m) is the float32 spacing near 121 degrees, times 2
     np.testing.assert_allclose(got_lon, lon[rows], atol=2e-5, equal_nan=True)
     np.testing.assert_allclose(decode(particles["lat"]).reshape(wanted, n_times), lat[rows], atol=2e-5, equal_nan=True)
+    # float32 on the wire: relative rounding 6e-8, so 1e-6
     np.testing.assert_allclose(got_thickness, thickness[rows], rtol=1e-6, equal_nan=True)
     low, high = particles["thickness_range_m"]
+    # high = low + 0.1, both rounded to 4 decimals: their float difference is 0.1 to ~1e-17, within approx's default
     assert low <= np.nanmedian(thickness) <= high or high - low == pytest.approx(0.1)
     everything = server.client.get(f"/v1/map/{server.forecast_id}").json()["particles"]
     assert everything["count"] == n_total   # below the default sample size every particle is drawn

@@ -14,6 +14,7 @@ def test_forecast_configuration_is_the_scene_default():
     rheology, kernel, corrected = scaling.forecast_dynamics()
     num = Numerics()
     assert rheology.stopping == num.mevp_stopping == "error"
+    # stress_solver passes these floats to ViscousPlastic unchanged: exact under approx's default rel 1e-6
     assert rheology.error_tolerance == pytest.approx(num.mevp_error_bound())
     assert rheology.alpha_scale == pytest.approx(num.mevp_relaxation())
     assert rheology.tolerance == pytest.approx(num.mevp_tolerance)
@@ -30,6 +31,7 @@ def test_pinned_forecast_model_runs_exactly_the_pinned_count():
     assert pinned.min_iterations == pinned.max_iterations == 10
     assert pinned.fallback_alpha_scale is None and pinned.stall_window == 0
     # the same active set as the unpinned forecast solve
+    # _forecast_model copies rheology.tolerance into active_set_bound: exact under approx's default rel 1e-6
     assert pinned.active_set_bound == pytest.approx(rheology.tolerance)
     assert pinned.stopping == "error" and pinned.alpha_scale == rheology.alpha_scale
 
@@ -62,6 +64,7 @@ def test_measure_reports_both_configurations():
                 "forecast_splitter_would_redo"):
         assert 0 <= out[key] <= 1, key
     assert out["forecast_stalls"] <= out["forecast_fallbacks"]
+    # measure reports float(model.rheology.<field>) of the same default Numerics: exact under approx's default rel 1e-6
     assert out["forecast_error_tolerance"] == pytest.approx(Numerics().mevp_error_bound())
     assert out["forecast_alpha_scale"] == pytest.approx(Numerics().mevp_relaxation())
     assert 0.0 <= out["forecast_active_fraction"] <= 1.0
