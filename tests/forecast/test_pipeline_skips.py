@@ -148,6 +148,7 @@ def test_mevp_stopping_keys_reach_the_solver(inputs_dir):
     assert (rheology.stopping, rheology.error_tolerance, rheology.alpha_scale) == ("error", 1e-4, 0.3)
     # the defaults: the error rule at 50 x mevp_tolerance with c~ 0.2; the increment rule with c~ 0.5
     default = _model(inputs_dir, "numerics.mevp_tolerance=1e-7")[0].dynamics.rheology
+    # 50 x 1e-7 is an ulp off the literal 5e-6: approx's default rel 1e-6 absorbs it
     assert (default.stopping, default.error_tolerance, default.alpha_scale) == ("error", pytest.approx(5e-6), 0.2)
     increment = _model(inputs_dir, 'numerics.mevp_stopping="increment"')[0].dynamics.rheology
     assert (increment.stopping, increment.tolerance, increment.alpha_scale) == ("increment", 1e-6, 0.5)

@@ -230,6 +230,7 @@ def test_fast_deformation_keeps_the_base_step(inputs_dir):
     h = model.state.floe_thickness[model.state.alive]
     stepper.after(model.book, 2, 1, (a, h), (a * 1.01, h))
     rate = model.book.skips[ADAPTIVE]["deformation_rate_per_s"]
+    # |1.01 a - a| / a loses ~1e-14 relative to cancellation: approx's default rel 1e-6 absorbs it
     assert rate == pytest.approx(0.01 / 120.0)
     model.book.skips[ADAPTIVE]["last_factor"] = 8
     assert simulation.time_stepper.choose(model, 0, 10) == 1      # 0.002 / (0.01 / 2) < 1 base step
