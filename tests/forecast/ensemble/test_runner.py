@@ -103,6 +103,7 @@ def test_products_are_consistent(reference_run):
         assert all(a >= b for a, b in zip(arrived, platform["series"]["probability_ice"]))
         q = platform["load_mn"]
         assert q["q0.05"] <= q["q0.5"] <= q["q0.95"]
+        # a sum of counts / members over the levels: a few ulp off 1, abs 1e-12
         assert sum(platform["risk_level_probability"].values()) == pytest.approx(1.0, abs=1e-12)
 
 
