@@ -60,6 +60,7 @@ def _velocity_spread(particles_nc: Path) -> float:
 def test_the_patch_is_the_seed_patch(vp_run):
     _, report = vp_run
     assert report["summary"]["active_particles"][0] == 49, "7 x 7 particles at 0.02 degrees (seed)"
+    # the seed's '35 cm'; the sample's rings of 0.40-0.33 m average 0.346 m (docs/samples.md); 2 cm: the rings' spread
     assert report["summary"]["mean_thickness_m"][0] == pytest.approx(0.35, abs=0.02), "mean 35 cm (seed)"
 
 
