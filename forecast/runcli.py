@@ -5,7 +5,9 @@ the file, variable or key) and anything else to 1.
 """
 from __future__ import annotations
 
+import contextlib
 import gc
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from rich.console import Console
@@ -42,6 +44,23 @@ def summary_table(result: RunResult) -> Table:
     return table
 
 
+@contextlib.contextmanager
+def progress_bar(console: Console, name: str, show: bool) -> Iterator[Callable[[float, str], None] | None]:
+    """A transient rich progress bar for one run, as the pipeline's progress callback
+    (fraction done, stage message); ``None`` when ``show`` is false (``--quiet``)."""
+    if not show:
+        yield None
+        return
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task(name, total=1.0)
+
+        def progress(fraction: float, message: str) -> None:
+            bar.update(task, completed=fraction, description=f"{name}: {message}")
+
+        yield progress
+
+
 def _number(value, unit: str) -> str:
     return "-" if value is None else f"{value:.3g} {unit}".strip()
 
@@ -71,17 +90,8 @@ def run_cli(scene_path: Path, out_dir: Path | None, sets: list[str], console: Co
         on_stage = _freeze_loaded
     scene = load_scene(Path(scene_path), list(sets))
     target = Path(out_dir) if out_dir is not None else default_out_dir(scene)
-    if show_progress:
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                      TimeElapsedColumn(), console=console, transient=True) as bar:
-            task = bar.add_task(scene.name, total=1.0)
-
-            def progress(fraction: float, message: str) -> None:
-                bar.update(task, completed=fraction, description=f"{scene.name}: {message}")
-
-            result = run_forecast(scene, target, progress=progress, on_stage=on_stage)
-    else:
-        result = run_forecast(scene, target, on_stage=on_stage)
+    with progress_bar(console, scene.name, show_progress) as progress:
+        result = run_forecast(scene, target, progress=progress, on_stage=on_stage)
     console.print(summary_table(result))
     for warning in result.warnings:
         console.print(f"warning: {warning}", markup=False, highlight=False)

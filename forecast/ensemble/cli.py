@@ -10,11 +10,11 @@ import logging
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from forecast.ensemble.runner import EnsembleResult, run_ensemble
 from forecast.ensemble.settings import load_ensemble_scene
+from forecast.runcli import progress_bar
 
 
 def default_out_dir(scene) -> Path:
@@ -56,17 +56,8 @@ def run_ensemble_cli(scene_path: Path, out_dir: Path | None, sets: list[str], co
     scene, settings = load_ensemble_scene(Path(scene_path), list(sets))
     logging.getLogger("distributed").setLevel(logging.WARNING)   # the scheduler's INFO lines are not for users
     target = Path(out_dir) if out_dir is not None else default_out_dir(scene)
-    if show_progress:
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                      TimeElapsedColumn(), console=console, transient=True) as bar:
-            task = bar.add_task(scene.name, total=1.0)
-
-            def progress(fraction: float, message: str) -> None:
-                bar.update(task, completed=fraction, description=f"{scene.name}: {message}")
-
-            result = run_ensemble(scene, settings, target, scheduler=scheduler, workers=workers, progress=progress)
-    else:
-        result = run_ensemble(scene, settings, target, scheduler=scheduler, workers=workers)
+    with progress_bar(console, scene.name, show_progress) as progress:
+        result = run_ensemble(scene, settings, target, scheduler=scheduler, workers=workers, progress=progress)
     report = json.loads(result.products["ensemble_report.json"].read_text(encoding="utf-8"))
     console.print(summary_table(result, report))
     return 0
