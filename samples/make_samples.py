@@ -484,11 +484,13 @@ thermodynamics = true
 [numerics]
 # chosen in docs/bench/bohai-pareto.md: fixed 180 s steps (the ice's 1 m/s storm and tidal drift
 # holds the adaptive step at 60 s by its CFL bound), column steps every 900 s (a multiple of 180 s
-# that keeps 0.1 h and 0.25 h runs whole) and the mEVP error bound at 2e-4 m/s
+# that keeps 0.1 h and 0.25 h runs whole); the mEVP error bound at 3e-4 m/s (docs/bench/bohai-bound.md:
+# a fifth fewer iterations than 2e-4 in calm hours, a tenth in the storm's peak, the same products
+# within 0.1 point; 5e-4 moved the peak's thickness at +8 h by 1.6 % and was not taken)
 dt_dynamics = 180.0
 dt_thermodynamics = 900.0
 dt_max_factor = 1
-mevp_error_tolerance = 2e-4
+mevp_error_tolerance = 3e-4
 
 [output]
 interval_hours = 3
