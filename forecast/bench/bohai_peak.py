@@ -9,7 +9,9 @@ defaults (``numerics.mevp_fallback_hold`` 20) and once with ``numerics.mevp_fall
 products with :func:`forecast.bench.compare_runs.compare_runs`. Quick mode: capture +1 h,
 replay 15 model minutes.
 
-The capture runs with ``numerics.mevp_fallback_hold=0`` so that the +5 h state is the one
+Capture and replays pin the mEVP error bound at 2e-4 m/s (``PEAK_BOUND``), the sample's
+bound when these counts were measured (it is 3e-4 since docs/bench/bohai-bound.md). The
+capture runs with ``numerics.mevp_fallback_hold=0`` so that the +5 h state is the one
 docs/bench/bohai-peak.md captured (with the tree before the hold); the replays then give
 its iteration counts (31,680 with hold 0, 25,050 with the default hold on +5 to +8 h).
 
@@ -42,9 +44,12 @@ SCENE = ROOT / "samples" / "bohai_storm" / "scene.toml"
 #: overrides of every capture and replay (those of the measuring scripts)
 CAPTURE_BASE = ("duration_hours=24",)
 REPLAY_BASE = ("duration_hours=24", "output.interval_hours=1")
+#: the mEVP error bound the documented counts were measured at (the sample's bound until
+#: docs/bench/bohai-bound.md set it to 3e-4 m/s); pinned so that the counts stay reproducible
+PEAK_BOUND = ("numerics.mevp_error_tolerance=2e-4",)
 #: the capture's numerics: the +5 h state of docs/bench/bohai-peak.md (no hold before it)
 HOLD_OFF = ("numerics.mevp_fallback_hold=0",)
-CAPTURE_OVERRIDES = HOLD_OFF
+CAPTURE_OVERRIDES = (*PEAK_BOUND, *HOLD_OFF)
 STATE_FIELDS = ("x", "y", "u", "v", "floe_thickness", "concentration", "mass", "alive")
 _BOOK_DELTAS = ("solver_iterations", "dynamics_steps", "fallback_solves", "fallback_discarded_iterations",
                 "held_steps", "hold_starts", "holds_ended_early", "hold_probes", "hold_probes_redone",
@@ -273,7 +278,7 @@ def bohai_peak(quick: bool) -> dict:
 
     capture_h, replay_h = (1.0, 0.25) if quick else (5.0, 3.0)
     path, capture = cached_state(capture_h)
-    configs = {"default": (), "hold_0": HOLD_OFF}
+    configs = {"default": PEAK_BOUND, "hold_0": (*PEAK_BOUND, *HOLD_OFF)}
     out: dict = {"capture": capture, "capture_hours": capture_h, "replay_hours": replay_h, "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         order = list(configs)[::-1]    # hold 0 first, then the default
