@@ -60,8 +60,9 @@ def _velocity_spread(particles_nc: Path) -> float:
 def test_the_patch_is_the_seed_patch(vp_run):
     _, report = vp_run
     assert report["summary"]["active_particles"][0] == 49, "7 x 7 particles at 0.02 degrees (seed)"
-    # the seed's '35 cm'; the sample's rings of 0.40-0.33 m average 0.346 m (docs/samples.md); 2 cm: the rings' spread
-    assert report["summary"]["mean_thickness_m"][0] == pytest.approx(0.35, abs=0.02), "mean 35 cm (seed)"
+    # the seed gives '35 cm' to the whole centimetre, so half a centimetre; the sample's rings of
+    # 0.40-0.33 m average 0.346 m (docs/samples.md)
+    assert report["summary"]["mean_thickness_m"][0] == pytest.approx(0.35, abs=0.005), "mean 35 cm (seed)"
 
 
 def test_drift_is_towards_the_south(vp_run):
