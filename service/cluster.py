@@ -245,7 +245,7 @@ def _serve(config: dict) -> int:
     the service's death, close it."""
     from distributed import LocalCluster
 
-    from forecast.ensemble.runner import WORKER_ENV
+    from forecast.ensemble.runner import STATUS_ADDRESS, WORKER_ENV
 
     # A plain flag: a handler that takes a lock (threading.Event.set) would deadlock with
     # the main thread waiting on that same lock when the signal arrives.
@@ -259,7 +259,7 @@ def _serve(config: dict) -> int:
         if name.startswith("distributed"):   # its INFO lines (connections, workers) are not service events
             logging.getLogger(name).setLevel(logging.WARNING)
     cluster = LocalCluster(n_workers=int(config["workers"]), threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR, env=dict(WORKER_ENV),
+                           dashboard_address=STATUS_ADDRESS, silence_logs=logging.ERROR, env=dict(WORKER_ENV),
                            scheduler_port=0, host="127.0.0.1")
     try:
         announce.write(f"{READY}{cluster.scheduler_address}\n")

@@ -41,9 +41,9 @@ def _warm_up(scene) -> int:
 def _cluster(workers: int):
     from distributed import Client, LocalCluster
 
-    from forecast.ensemble.runner import WORKER_ENV
+    from forecast.ensemble.runner import STATUS_ADDRESS, WORKER_ENV
 
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=STATUS_ADDRESS,
                            silence_logs=40, env=dict(WORKER_ENV))
     return cluster, Client(cluster)
 

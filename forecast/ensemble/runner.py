@@ -53,6 +53,11 @@ WORK_DIR = ".ensemble-work"
 #: numba and BLAS thread pools are one thread each (and results do not depend on them)
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "NUMBA_THREADING_LAYER": "workqueue", "OMP_NUM_THREADS": "1",
               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: where an embedded cluster's scheduler serves its HTTP routes (health, metrics): loopback, a
+#: free port. dask's default (``dashboard_address=None``) takes port 8787 and, when another
+#: cluster on the machine holds it (the service's, another ensemble), warns "Port 8787 is
+#: already in use" on the user's terminal before it picks another port.
+STATUS_ADDRESS = "127.0.0.1:0"
 SCHEDULER_PROTOCOLS = ("tcp://", "tls://", "ucx://", "inproc://")
 #: seconds between two looks at ``cancel`` while the run waits on the cluster: the longest
 #: the member loop waits for a member to complete before it looks again (docs/service.md,
@@ -106,7 +111,7 @@ def ensemble_client(scheduler: str | None, workers: int | None, members: int,
             client.close()
         return
     count = workers or max(1, min(members, os.cpu_count() or 1))
-    cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True, dashboard_address=STATUS_ADDRESS,
                            silence_logs=40, env=dict(WORKER_ENV))
     client = Client(cluster)
     try:

@@ -281,6 +281,30 @@ def test_embedded_cluster_runs_single_threaded_process_workers():
     assert pid != os.getpid() and threads == "1"
 
 
+def test_embedded_cluster_serves_on_a_free_loopback_port():
+    """dask's default status port, 8787, held by another cluster on the machine (here a
+    plain socket): the embedded cluster takes a free loopback port without the "Port 8787 is
+    already in use" warning that dask's default gives on the user's terminal."""
+    import socket
+    import warnings
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass                    # already held by something else: the case under test either way
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with ensemble_client(None, 1, 1) as client:
+                link = client.dashboard_link
+    finally:
+        holder.close()
+    assert not [w for w in caught if "already in use" in str(w.message)]
+    assert link.startswith("http://127.0.0.1:") and ":8787/" not in link
+
+
 def test_existing_cluster_workers_must_run_this_version(cluster, monkeypatch):
     from forecast.ensemble import runner
     from forecast.errors import UserError
