@@ -14,10 +14,10 @@ def test_forecast_configuration_is_the_scene_default():
     rheology, kernel, corrected = scaling.forecast_dynamics()
     num = Numerics()
     assert rheology.stopping == num.mevp_stopping == "error"
-    # stress_solver passes these floats to ViscousPlastic unchanged: exact under approx's default rel 1e-6
-    assert rheology.error_tolerance == pytest.approx(num.mevp_error_bound())
-    assert rheology.alpha_scale == pytest.approx(num.mevp_relaxation())
-    assert rheology.tolerance == pytest.approx(num.mevp_tolerance)
+    # stress_solver passes these floats to ViscousPlastic unchanged: compared exactly
+    assert rheology.error_tolerance == num.mevp_error_bound()
+    assert rheology.alpha_scale == num.mevp_relaxation()
+    assert rheology.tolerance == num.mevp_tolerance
     assert rheology.max_iterations == num.mevp_max_iterations
     assert rheology.method == num.rheology_method
     assert kernel == num.kernel and corrected == num.gradient_correction
@@ -31,8 +31,8 @@ def test_pinned_forecast_model_runs_exactly_the_pinned_count():
     assert pinned.min_iterations == pinned.max_iterations == 10
     assert pinned.fallback_alpha_scale is None and pinned.stall_window == 0
     # the same active set as the unpinned forecast solve
-    # _forecast_model copies rheology.tolerance into active_set_bound: exact under approx's default rel 1e-6
-    assert pinned.active_set_bound == pytest.approx(rheology.tolerance)
+    # _forecast_model copies rheology.tolerance into active_set_bound: compared exactly
+    assert pinned.active_set_bound == rheology.tolerance
     assert pinned.stopping == "error" and pinned.alpha_scale == rheology.alpha_scale
 
 
