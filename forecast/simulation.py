@@ -28,6 +28,7 @@ solve at that c~ directly for a while.
 from __future__ import annotations
 
 import math
+import re
 import time as wallclock
 from collections import Counter
 from dataclasses import dataclass, field, fields, replace
@@ -732,10 +733,40 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     return model
 
 
+#: a number standing alone in a warning (not part of a name such as "JZ20-2"): the slots
+#: that :func:`warning_summary` merges into ranges
+_NUMBER = re.compile(r"(?<![\w.-])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?(?![\w.])")
+#: a warning that comes in more than this many variants differing only in their numbers is
+#: given as one line with the range of each number; fewer variants are listed one by one
+MERGE_VARIANTS = 3
+
+
 def warning_summary(book: Bookkeeping) -> list[str]:
-    """Warnings with their counts, most frequent first."""
-    return [f"{message} (x{count})" if count > 1 else message
-            for message, count in Counter(book.warnings).most_common()]
+    """Warnings with their counts, most frequent first.
+
+    Messages that differ only in their numbers ("mEVP stopped at 500 iterations with error
+    estimate 0.00108 m/s above ...", one variant per estimate) are merged into one line
+    when there are more than :data:`MERGE_VARIANTS` of them: each number that varies is
+    given as "lowest to highest", with the total count. A long storm run otherwise prints
+    a thousand lines of one warning."""
+    groups: dict[str, list[tuple[str, int]]] = {}
+    for message, count in Counter(book.warnings).items():
+        groups.setdefault(_NUMBER.sub("#", message), []).append((message, count))
+    lines: list[tuple[int, str]] = []
+    for template, variants in groups.items():
+        if len(variants) <= MERGE_VARIANTS:
+            lines += [(count, message) for message, count in variants]
+            continue
+        tokens = [_NUMBER.findall(message) for message, _ in variants]
+        parts = template.split("#")
+        merged = parts[0]
+        for slot, tail in enumerate(parts[1:]):
+            values = sorted({t[slot] for t in tokens}, key=float)
+            merged += values[0] if len(values) == 1 else f"{values[0]} to {values[-1]}"
+            merged += tail
+        lines.append((sum(count for _, count in variants), merged))
+    lines.sort(key=lambda item: -item[0])       # stable: equal counts keep their first-seen order
+    return [f"{message} (x{count})" if count > 1 else message for count, message in lines]
 
 
 __all__ = ["ForecastModel", "Simulation", "Bookkeeping", "IterationInterval", "rotate", "warning_summary"]
