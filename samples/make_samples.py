@@ -486,11 +486,15 @@ thermodynamics = true
 # holds the adaptive step at 60 s by its CFL bound), column steps every 900 s (a multiple of 180 s
 # that keeps 0.1 h and 0.25 h runs whole); the mEVP error bound at 3e-4 m/s (docs/bench/bohai-bound.md:
 # a fifth fewer iterations than 2e-4 in calm hours, a tenth in the storm's peak, the same products
-# within 0.1 point; 5e-4 moved the peak's thickness at +8 h by 1.6 % and was not taken)
+# within 0.1 point; 5e-4 moved the peak's thickness at +8 h by 1.6 % and was not taken); the mEVP cap
+# at 300 pseudo-iterations (docs/bench/bohai-cap.md: from +30 h nearly every solve ends at the cap above
+# the bound; 300 against 500 takes 29 % fewer iterations at the peak and 23 % at +84 h, each product
+# measure within 0.5 point of the 500 cap's against a tight run; 200 moved the end points by 0.9 point)
 dt_dynamics = 180.0
 dt_thermodynamics = 900.0
 dt_max_factor = 1
 mevp_error_tolerance = 3e-4
+mevp_max_iterations = 300
 
 [output]
 interval_hours = 3

@@ -100,7 +100,8 @@ def bohai_bound(quick: bool) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         configs = {"tight": (TIGHT, 5e-5), **{f"{b:g}": (bound_sets(b), b) for b in bounds}}
         for name, (sets, bound) in configs.items():
-            r = bp.replay(path, replay_h, Path(tmp) / name, sets)
+            # the cap of the documented counts first (TIGHT's own cap comes after it and wins)
+            r = bp.replay(path, replay_h, Path(tmp) / name, (*bp.PEAK_CAP, *sets))
             row = {k: r[k] for k in ("mevp_iterations", "dynamics_steps", "redone_solves", "held_steps",
                                      "simulate_cpu_s", "simulate_wall_s", "load_start", "load_end",
                                      "utc_start", "utc_end", "per_hour")}

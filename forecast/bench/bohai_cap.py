@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-#: the caps compared with the scene's own (500)
-CAPS = (100, 200, 300)
+#: the caps compared (500 was the sample's until this bench; 300 is since)
+CAPS = (500, 300, 200, 100)
 #: the tight run every cap is compared with (the reference of docs/bench/bohai-bound.md)
 TIGHT = ("numerics.mevp_error_tolerance=5e-5", "numerics.mevp_max_iterations=3000")
 #: the replays' window: the sample's forcing covers 96 h
@@ -73,13 +73,14 @@ def _errors(run_dir: Path, ref_dir: Path, scene_path: Path) -> dict:
 
 def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Path | None = None,
               extra=()) -> dict:
-    """Replay ``hours`` from ``state`` with the scene's numerics, with each of ``caps`` and with
-    ``tight``; the counts, CPU, load and errors against the tight run of each."""
+    """Replay ``hours`` from ``state`` with the scene's numerics and each of ``caps``
+    (``numerics.mevp_max_iterations``), and with ``tight``; the counts, CPU, load and errors
+    against the tight run of each."""
     from . import bohai_peak as bp
     from .bohai_bound import solve_summary
 
     scene = Path(scene or bp.SCENE)
-    runs = {"scene": (), **{f"cap {c}": cap_sets(c) for c in caps}, "tight": tuple(tight)}
+    runs = {**{f"cap {c}": cap_sets(c) for c in caps}, "tight": tuple(tight)}
     out: dict = {"state": str(state), "hours": hours, "tight": list(tight), "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         path = state_file(state, Path(tmp))

@@ -10,7 +10,8 @@ products with :func:`forecast.bench.compare_runs.compare_runs`. Quick mode: capt
 replay 15 model minutes.
 
 Capture and replays pin the mEVP error bound at 2e-4 m/s (``PEAK_BOUND``), the sample's
-bound when these counts were measured (it is 3e-4 since docs/bench/bohai-bound.md). The
+bound when these counts were measured (it is 3e-4 since docs/bench/bohai-bound.md), and the
+iteration cap at 500 (``PEAK_CAP``; the sample's is 300 since docs/bench/bohai-cap.md). The
 capture runs with ``numerics.mevp_fallback_hold=0`` so that the +5 h state is the one
 docs/bench/bohai-peak.md captured (with the tree before the hold); the replays then give
 its iteration counts (31,680 with hold 0, 25,050 with the default hold on +5 to +8 h).
@@ -47,9 +48,12 @@ REPLAY_BASE = ("duration_hours=24", "output.interval_hours=1")
 #: the mEVP error bound the documented counts were measured at (the sample's bound until
 #: docs/bench/bohai-bound.md set it to 3e-4 m/s); pinned so that the counts stay reproducible
 PEAK_BOUND = ("numerics.mevp_error_tolerance=2e-4",)
+#: the mEVP iteration cap of those counts (the sample's until docs/bench/bohai-cap.md set 300),
+#: pinned for the same reason; every capture and replay starts from it
+PEAK_CAP = ("numerics.mevp_max_iterations=500",)
 #: the capture's numerics: the +5 h state of docs/bench/bohai-peak.md (no hold before it)
 HOLD_OFF = ("numerics.mevp_fallback_hold=0",)
-CAPTURE_OVERRIDES = (*PEAK_BOUND, *HOLD_OFF)
+CAPTURE_OVERRIDES = (*PEAK_CAP, *PEAK_BOUND, *HOLD_OFF)
 STATE_FIELDS = ("x", "y", "u", "v", "floe_thickness", "concentration", "mass", "alive")
 _BOOK_DELTAS = ("solver_iterations", "dynamics_steps", "fallback_solves", "fallback_discarded_iterations",
                 "held_steps", "hold_starts", "holds_ended_early", "hold_probes", "hold_probes_redone",
@@ -278,7 +282,7 @@ def bohai_peak(quick: bool) -> dict:
 
     capture_h, replay_h = (1.0, 0.25) if quick else (5.0, 3.0)
     path, capture = cached_state(capture_h)
-    configs = {"default": PEAK_BOUND, "hold_0": (*PEAK_BOUND, *HOLD_OFF)}
+    configs = {"default": (*PEAK_CAP, *PEAK_BOUND), "hold_0": (*PEAK_CAP, *PEAK_BOUND, *HOLD_OFF)}
     out: dict = {"capture": capture, "capture_hours": capture_h, "replay_hours": replay_h, "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         order = list(configs)[::-1]    # hold 0 first, then the default

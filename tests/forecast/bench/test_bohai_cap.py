@@ -22,18 +22,18 @@ def seed_state(tmp_path_factory) -> Path:
 
 def test_cap_sweep_counts_and_errors(seed_state):
     # a cap of 3 is far below the seed's 20-40 iterations a step at its 1e-4 m/s bound, so every
-    # solve ends at it and the products move against the tight run; the scene's own numerics
-    # meet their bound and stay closer (the tight run is the same scene at 1e-6 m/s)
+    # solve ends at it and the products move against the tight run; at 500 the scene's
+    # numerics meet their bound and stay closer (the tight run is the same scene at 1e-6 m/s)
     tight = ("numerics.mevp_error_tolerance=1e-6", "numerics.mevp_max_iterations=3000")
-    r = bc.cap_sweep(seed_state, 1.0, caps=(3,), tight=tight, scene=SEED)
-    assert set(r["runs"]) == {"scene", "cap 3", "tight"}
+    r = bc.cap_sweep(seed_state, 1.0, caps=(500, 3), tight=tight, scene=SEED)
+    assert set(r["runs"]) == {"cap 500", "cap 3", "tight"}
     capped = r["runs"]["cap 3"]
     assert capped["solves"]["solves"] > 0 and capped["solves"]["capped"] == capped["solves"]["solves"]
     # accepted iterations: the solves' own, less the attempts the step splitter threw away
     assert 0 < capped["mevp_iterations"] <= capped["solves"]["iterations"]
-    assert r["runs"]["scene"]["solves"]["capped"] < r["runs"]["scene"]["solves"]["solves"]
+    assert r["runs"]["cap 500"]["solves"]["capped"] < r["runs"]["cap 500"]["solves"]["solves"]
     assert "against_tight" not in r["runs"]["tight"] and r["runs"]["tight"]["cpu_of_tight"] == 1.0
-    scene_err = r["runs"]["scene"]["against_tight"]["max_relative"]
+    scene_err = r["runs"]["cap 500"]["against_tight"]["max_relative"]
     cap_err = capped["against_tight"]["max_relative"]
     assert np.isfinite(scene_err) and cap_err > scene_err
     table = bc.table_markdown(r)
