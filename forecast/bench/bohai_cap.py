@@ -76,6 +76,8 @@ def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Pa
     """Replay ``hours`` from ``state`` with the scene's numerics and each of ``caps``
     (``numerics.mevp_max_iterations``), and with ``tight``; the counts, CPU, load and errors
     against the tight run of each."""
+    from forecast.scene import load_scene
+
     from . import bohai_peak as bp
     from .bohai_bound import solve_summary
 
@@ -90,7 +92,6 @@ def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Pa
             bound = next((float(s.split("=", 1)[1]) for s in (*extra, *sets)
                           if s.startswith("numerics.mevp_error_tolerance=")), None)
             if bound is None:
-                from forecast.scene import load_scene
                 bound = load_scene(scene, [*REPLAY_SETS, *extra]).numerics.mevp_error_tolerance
             row = {k: r[k] for k in ("model_hours", "mevp_iterations", "dynamics_steps", "redone_solves",
                                      "held_steps", "split_steps", "simulate_cpu_s", "simulate_wall_s",
