@@ -751,14 +751,14 @@ def warning_summary(book: Bookkeeping) -> list[str]:
     a thousand lines of one warning."""
     groups: dict[str, list[tuple[str, int]]] = {}
     for message, count in Counter(book.warnings).items():
-        groups.setdefault(_NUMBER.sub("#", message), []).append((message, count))
+        groups.setdefault(_NUMBER.sub("\0", message), []).append((message, count))   # NUL: never in a message
     lines: list[tuple[int, str]] = []
     for template, variants in groups.items():
         if len(variants) <= MERGE_VARIANTS:
             lines += [(count, message) for message, count in variants]
             continue
         tokens = [_NUMBER.findall(message) for message, _ in variants]
-        parts = template.split("#")
+        parts = template.split("\0")
         merged = parts[0]
         for slot, tail in enumerate(parts[1:]):
             values = sorted({t[slot] for t in tokens}, key=float)

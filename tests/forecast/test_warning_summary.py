@@ -45,3 +45,9 @@ def test_digits_inside_names_are_not_numbers():
 def test_negative_and_exponent_numbers_merge():
     messages = [f"air temperature {t} C outside the expected range" for t in ("-35.5", "-41", "62.0", "1e2")]
     assert warning_summary(_book(*messages)) == ["air temperature -41 to 1e2 C outside the expected range (x4)"]
+
+
+def test_a_hash_in_a_message_is_text():
+    # the merge marks number slots internally; a "#" in a path must stay as it is
+    messages = [f"file /data/run#{k}/ice.nc has {n} missing values" for k, n in zip((1, 2, 3, 4), (3, 5, 8, 13))]
+    assert warning_summary(_book(*messages)) == ["file /data/run#1 to 4/ice.nc has 3 to 13 missing values (x4)"]
