@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import re
 import time as wallclock
-from collections import Counter
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable
 
@@ -750,7 +749,7 @@ def warning_summary(book: Bookkeeping) -> list[str]:
     given as "lowest to highest", with the total count. A long storm run otherwise prints
     a thousand lines of one warning."""
     groups: dict[str, list[tuple[str, int]]] = {}
-    for message, count in Counter(book.warnings).items():
+    for message, count in book.warnings.items():
         groups.setdefault(_NUMBER.sub("\0", message), []).append((message, count))   # NUL: never in a message
     lines: list[tuple[int, str]] = []
     for template, variants in groups.items():

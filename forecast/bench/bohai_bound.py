@@ -70,16 +70,23 @@ def state_difference(a: dict, b: dict) -> dict:
             "rms_speed_m_s": float(np.sqrt(np.mean(np.asarray(b["u"])[ok] ** 2 + np.asarray(b["v"])[ok] ** 2)))}
 
 
-def product_errors(run_dir: Path, ref_dir: Path) -> dict:
-    """The Pareto bench's errors of a replay's products against the tight replay's, and the
-    final states' difference."""
+def products_difference(run_dir: Path, ref_dir: Path, scene_path: Path | None = None, sets=None) -> dict:
+    """The Pareto bench's errors of one run folder's products against another's (the scene,
+    for its platforms, loaded from ``scene_path`` with ``sets``; defaults: the Bohai storm
+    with the replays' overrides)."""
     from forecast.scene import load_scene
 
     from . import bohai_peak as bp
     from .pareto import errors, read_products
 
-    scene = load_scene(bp.SCENE, list(bp.REPLAY_BASE))
-    err = errors(read_products(Path(run_dir), scene), read_products(Path(ref_dir), scene))
+    scene = load_scene(Path(scene_path or bp.SCENE), list(bp.REPLAY_BASE if sets is None else sets))
+    return errors(read_products(Path(run_dir), scene), read_products(Path(ref_dir), scene))
+
+
+def product_errors(run_dir: Path, ref_dir: Path, scene_path: Path | None = None, sets=None) -> dict:
+    """:func:`products_difference` of a replay against the tight replay, and the final states'
+    difference (``final.npz`` of each)."""
+    err = products_difference(run_dir, ref_dir, scene_path, sets)
     with np.load(Path(run_dir) / "final.npz") as fa, np.load(Path(ref_dir) / "final.npz") as fb:
         diff = state_difference(dict(fa), dict(fb))
     return {"relative": err["relative"], "max_relative": err["max_relative"], "final_state": diff}

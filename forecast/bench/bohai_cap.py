@@ -9,6 +9,7 @@ products' errors against the tight run (the Pareto bench's measures), and, for o
 where the estimate of the distance to the fixed point sits (:func:`error_profile`).
 
     python -m forecast.bench.bohai_cap STATE [HOURS [CAP ...]]
+    python -m forecast.bench.bohai_cap compare RUN REF
 
 STATE is either a checkpoint folder of an interrupted run (``<out>/.work/checkpoint`` of
 ``icedrift run samples/bohai_storm/scene.toml --set duration_hours=96 --set
@@ -57,20 +58,6 @@ def cap_sets(cap: int) -> tuple[str, ...]:
     return (f"numerics.mevp_max_iterations={int(cap)}",)
 
 
-def _errors(run_dir: Path, ref_dir: Path, scene_path: Path) -> dict:
-    from forecast.scene import load_scene
-
-    from . import bohai_peak as bp
-    from .bohai_bound import state_difference
-    from .pareto import errors, read_products
-
-    scene = load_scene(scene_path, [*bp.REPLAY_BASE, *REPLAY_SETS])
-    err = errors(read_products(run_dir, scene), read_products(ref_dir, scene))
-    with np.load(run_dir / "final.npz") as fa, np.load(ref_dir / "final.npz") as fb:
-        diff = state_difference(dict(fa), dict(fb))
-    return {"relative": err["relative"], "max_relative": err["max_relative"], "final_state": diff}
-
-
 def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Path | None = None,
               extra=()) -> dict:
     """Replay ``hours`` from ``state`` with the scene's numerics and each of ``caps``
@@ -79,7 +66,7 @@ def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Pa
     from forecast.scene import load_scene
 
     from . import bohai_peak as bp
-    from .bohai_bound import solve_summary
+    from .bohai_bound import product_errors, solve_summary
 
     scene = Path(scene or bp.SCENE)
     runs = {**{f"cap {c}": cap_sets(c) for c in caps}, "tight": tuple(tight)}
@@ -102,7 +89,8 @@ def cap_sweep(state: Path, hours: float = 1.0, caps=CAPS, tight=TIGHT, scene: Pa
         ref = Path(tmp) / "tight"
         for name in runs:
             if name != "tight":
-                out["runs"][name]["against_tight"] = _errors(Path(tmp) / name.replace(" ", "_"), ref, scene)
+                out["runs"][name]["against_tight"] = product_errors(
+                    Path(tmp) / name.replace(" ", "_"), ref, scene, [*bp.REPLAY_BASE, *REPLAY_SETS])
     tight_cpu = out["runs"]["tight"]["simulate_cpu_s"]
     for row in out["runs"].values():
         row["cpu_of_tight"] = row["simulate_cpu_s"] / tight_cpu if tight_cpu else float("nan")
@@ -172,19 +160,22 @@ def error_profile(state: Path, scene: Path | None = None, extra=()) -> dict:
     coastal = np.zeros(n, bool)
     coastal[box["ghost_parent"]] = True
     history = np.asarray(box["stats"].get("error_history", []))
+    active = int(box["stats"].get("active", n))
     shares = {}
     for fraction in (0.001, 0.01, 0.05, 0.1, 0.3):
         top = order[:max(1, int(fraction * n))]
         rest = order[max(1, int(fraction * n)):]
         shares[str(fraction)] = {"share_of_E2": float(np.sum(scaled[top] ** 2) / total) if total else 0.0,
-                                 "rms_without_m_s": float(np.sqrt(np.sum(scaled[rest] ** 2) / n)),
+                                 "rms_without_m_s": float(np.sqrt(np.sum(scaled[rest] ** 2) / active)),
                                  "coastal": float(coastal[top].mean()),
                                  "median_alpha": float(np.median(box["alpha"][top])),
                                  "median_concentration": float(np.median(box["concentration"][top])),
                                  "median_thickness_m": float(np.median(box["thickness"][top]))}
     return {"solved": True, "iteration": iteration, "cap": box["cap"], "alpha_scale": box["alpha_scale"],
             "estimate_m_s": float(box["stats"].get("error_estimate", float("nan"))),
-            "untrimmed_m_s": float(np.sqrt(total / n)) if n else 0.0,
+            # over the iterated particles, as the kernel's E_p (the others have dV = 0)
+            "untrimmed_m_s": float(np.sqrt(total / active)) if active else 0.0,
+            "last_error_history_m_s": float(history[-1]) if history.size else float("nan"),
             "error_history_every_50": [float(x) for x in history[::50]],
             "alpha_percentiles": dict(zip(("1", "10", "50", "90", "99", "99.9"),
                                           (float(x) for x in np.percentile(box["alpha"], [1, 10, 50, 90, 99, 99.9])))),
@@ -210,6 +201,12 @@ def table_markdown(result: dict) -> str:
 def main(argv: list[str]) -> dict:
     if not argv:
         raise SystemExit(__doc__)
+    if argv[0] == "compare":        # compare RUN REF: two finished runs' products (the 96-h runs)
+        from .bohai_bound import products_difference
+        err = products_difference(Path(argv[1]), Path(argv[2]), sets=REPLAY_SETS)
+        print(json.dumps({"relative": err["relative"], "max_relative": err["max_relative"],
+                          "endpoint_km": err["endpoint_km"]}, indent=1, default=float))
+        return err
     state = Path(argv[0])
     hours = float(argv[1]) if len(argv) > 1 else 1.0
     caps = tuple(int(c) for c in argv[2:]) or CAPS

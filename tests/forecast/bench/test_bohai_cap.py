@@ -68,4 +68,8 @@ def test_error_profile_of_one_solve(seed_state):
     assert p["solved"] and p["cap"] == 12
     shares = [p["top"][f]["share_of_E2"] for f in ("0.001", "0.01", "0.05", "0.1", "0.3")]
     assert all(0.0 <= a <= b <= 1.0 for a, b in zip(shares, shares[1:]))   # nested top sets
-    assert p["untrimmed_m_s"] > 0 and p["alpha_percentiles"]["50"] >= 5.0    # alpha_min = 5
+    # the profile's alpha_k |V^N - V^(N-1)|, from two re-solves and the recorded alpha_k, is the
+    # kernel's own untrimmed E_N of its last iteration: the same terms summed in another order
+    # (rounding, about 1e-15 relative; 1e-9 leaves room for the sum over a few thousand terms)
+    assert p["untrimmed_m_s"] > 0
+    assert p["untrimmed_m_s"] == pytest.approx(p["last_error_history_m_s"], rel=1e-9)
