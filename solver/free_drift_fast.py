@@ -30,8 +30,9 @@ workspace are in cell order, k with i = idx[k]) can do all of it:
 The density summation is the model's (``solver.small_sets``: serial below
 ``parallel_threshold``) on the existing lists, called on refresh steps only (every ``derived_interval`` steps).
 
-Pass 1's fastmath is every LLVM flag except nnan and ninf, so that the finiteness
-checks are not folded away; its arithmetic is that of the general path (the tests
+Pass 1's fastmath is ``solver.momentum.FREE_DRIFT_FASTMATH``: every LLVM flag except nnan and
+ninf, so that the finiteness checks are not folded away, and reassoc, which with contract made
+the pass 2-3x slower (docs/bench/free-drift-machine.md); its arithmetic is that of the general path (the tests
 compare the two to rounding). Pass 2 has no fastmath: its l is bit-identical to
 ``DynamicsModel._update_smoothing_length``.
 """
@@ -44,11 +45,11 @@ from numba import njit, prange
 
 from .diagnostics import StepDiagnostics, fill_totals
 from .errors import UnstableError
-from .momentum import free_drift_velocity
+from .momentum import FREE_DRIFT_FASTMATH, free_drift_velocity
 from .rheology.free_drift import FreeDrift
 from .serial import serial_twin
 
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+FASTMATH = FREE_DRIFT_FASTMATH
 TILT_NONE, TILT_FROM_CURRENTS, TILT_SSH = 0, 1, 2
 
 

@@ -166,8 +166,11 @@ def free_drift_velocity(un, vn, bx, by, u_water, v_water, water_coefficient, flo
     return u_water + (a * rx + c * ry) * inv, v_water + (a * ry - c * rx) * inv, change * change
 
 
-# fast-math without "nnan"/"ninf", so that the finiteness guard in free_drift_velocity stays
-FREE_DRIFT_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# fast-math without "nnan"/"ninf", so that the finiteness guard in free_drift_velocity stays, and
+# without "reassoc": with it and "contract" together LLVM made the free-drift loop 3.5x slower
+# (100,000 particles, one thread, 22.6 against 6.3 ms on the Intel build machine of
+# docs/bench/free-drift-machine.md); the sums then run in loop order
+FREE_DRIFT_FASTMATH = {"nsz", "arcp", "contract", "afn"}
 
 
 @njit(cache=True, parallel=True, fastmath=FREE_DRIFT_FASTMATH)
