@@ -21,7 +21,9 @@ workspace are in cell order, k with i = idx[k]) can do all of it:
     - the free-drift update ``solver.momentum.free_drift_velocity`` (drag speed at the
       new velocity, by Newton), exactly as ``solver.momentum.free_drift_update``;
     - x^{n+1} = x^n + dt V^{n+1}, the largest displacement since the lists were
-      built (Verlet skin) and in this step, and the count outside the open boundary.
+      built and in this step, the bounding box of the displacements since the build
+      (Verlet skin, ``solver.neighbours.skin_displacement``), and the count outside the
+      open boundary.
     Nothing is written to the particle state, so the caller can still fall back to
     the general step (or raise its error) when a count is not zero.
   pass 2 (``free_drift_commit``): scatter x, y, u, v and zero stress into the state,
@@ -46,6 +48,7 @@ from numba import njit, prange
 from .diagnostics import StepDiagnostics, fill_totals
 from .errors import UnstableError
 from .momentum import FREE_DRIFT_FASTMATH, free_drift_velocity
+from .neighbours import skin_displacement
 from .rheology.free_drift import FreeDrift
 from .serial import serial_twin
 
@@ -65,9 +68,10 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     out_u, out_v.
 
     Returns (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after,
-    moved_since_build, moved_this_step, residual, energy2, total_mass, momentum_x,
-    momentum_y): counts of particles, the CFL numbers max |V| dt / l with V^n and V^{n+1}
-    and the current l (1), displacements (m), the sum of
+    moved_since_build, moved_this_step, min_dx, max_dx, min_dy, max_dy, residual, energy2,
+    total_mass, momentum_x, momentum_y): counts of particles, the CFL numbers max |V| dt / l
+    with V^n and V^{n+1} and the current l (1), displacements (m: the largest since the lists
+    were built and in this step, and the bounding box of those since the build), the sum of
     squared last Newton changes of the drag speed (m2/s2), sum m |V^{n+1}|^2 (J, twice the kinetic
     energy), sum m (kg) and sum m V^{n+1} (kg m/s).
     """
@@ -86,6 +90,10 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     total_mass = 0.0
     momentum_x = 0.0
     momentum_y = 0.0
+    min_dx = math.inf
+    max_dx = -math.inf
+    min_dy = math.inf
+    max_dy = -math.inf
     deg = math.pi / 180.0
     half_dt = 0.5 * dt
     for i in prange(n):
@@ -161,12 +169,16 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
         ex = xn - x_built[i]
         ey = yn - y_built[i]
         moved_since_build = max(moved_since_build, ex * ex + ey * ey)
+        min_dx = min(min_dx, ex)
+        max_dx = max(max_dx, ex)
+        min_dy = min(min_dy, ey)
+        max_dy = max(max_dy, ey)
         moved_this_step = max(moved_this_step, (xn - xi) ** 2 + (yn - yi) ** 2)
         if use_box and not (box[0] <= xn <= box[2] and box[1] <= yn <= box[3]):
             outside += 1
     return (bad_state, bad_forcing, stale, bad_velocity, outside, dt * math.sqrt(cfl_before),
-            dt * math.sqrt(cfl_after), math.sqrt(moved_since_build), math.sqrt(moved_this_step), residual,
-            energy2, total_mass, momentum_x, momentum_y)
+            dt * math.sqrt(cfl_after), math.sqrt(moved_since_build), math.sqrt(moved_this_step), min_dx, max_dx,
+            min_dy, max_dy, residual, energy2, total_mass, momentum_x, momentum_y)
 
 
 @njit(cache=True, parallel=True)
@@ -271,7 +283,8 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
 
     After the update, as in ``DynamicsModel._reuse_with_skin``: the refresh counter
     advances; when a refresh is due the density is summed on the lists, or the lists
-    are rebuilt if a particle has moved more than skin l / 2 since they were built (and
+    are rebuilt if the particles have moved apart by more than skin l / 2 since they were
+    built (``solver.neighbours.skin_displacement``; and
     always when particles left the open boundary).
     """
     c = model._cache
@@ -291,8 +304,8 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
     box = model.boundaries.open_boundary
     serial = n < model.parallel_threshold
     first = free_drift_pass_serial if serial else free_drift_pass
-    (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after, moved, step_move, residual,
-     energy2, total_mass, momentum_x, momentum_y) = first(
+    (bad_state, bad_forcing, stale, bad_velocity, outside, cfl_before, cfl_after, moved, step_move, min_dx, max_dx,
+     min_dy, max_dy, residual, energy2, total_mass, momentum_x, momentum_y) = first(
         scratch["member"], state.alive, state.x, state.y, state.lat, state.u, state.v, state.mass,
         state.floe_thickness, state.smoothing_length, state.reference_smoothing_length, scratch["x"], scratch["y"],
         scratch["mass"], scratch["floe_thickness"], scratch["x_built"], scratch["y_built"], scratch["lat"],
@@ -316,6 +329,7 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
     elif step_move > 0.0:       # unchanged positions: the general step keeps its cache as it is
         model._steps_since_refresh += 1
         if model._steps_since_refresh >= model.derived_interval:
+            moved = skin_displacement(moved, min_dx, max_dx, min_dy, max_dy)
             rebuild = moved >= 0.5 * model.neighbour_skin * c["l_min"]
             refresh = not rebuild
     if refresh:

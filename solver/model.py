@@ -32,7 +32,7 @@ from .errors import StateError, UnstableError
 from .forcing import DynamicsForcing
 from .free_drift_fast import fused_free_drift_step
 from .kernels import SUPPORT, kernel_code
-from .neighbours import ROW_CAP, build_neighbours_one_pass, spatial_order
+from .neighbours import ROW_CAP, build_neighbours_one_pass, skin_displacement, spatial_order
 from .params import IceParams
 from .small_sets import (PARALLEL, SERIAL, Kernels, advance_positions, append_ghosts, begin_substep_small,
                          cache_matches, derived_fields, finish_substep_small,
@@ -244,8 +244,8 @@ class DynamicsModel:
         """Free drift with a Verlet skin: move the workspace to the current positions on the
         old lists and refresh the density there when it is due (every ``derived_interval``
         calls, when forced, or when mass or floe thickness changed). None: the lists must
-        be rebuilt (a refresh is due and a particle has moved more than skin l / 2 since
-        they were built, or particles were retired)."""
+        be rebuilt (a refresh is due and the particles have moved apart by more than skin l / 2
+        since they were built, ``solver.neighbours.skin_displacement``, or particles were retired)."""
         c = self._cache
         if self.neighbour_skin <= 0 or c is None:
             return None
@@ -262,7 +262,10 @@ class DynamicsModel:
         if refresh and idx.size:
             # between refreshes nothing reads the lists (free drift needs no neighbours), so
             # they are checked against the skin, and rebuilt, only when the density is due
-            moved = np.max(np.hypot(x - c["x_built"], y - c["y_built"]))
+            dx = x - c["x_built"]
+            dy = y - c["y_built"]
+            moved = skin_displacement(float(np.sqrt(np.max(dx * dx + dy * dy))), float(dx.min()), float(dx.max()),
+                                      float(dy.min()), float(dy.max()))
             if moved >= 0.5 * self.neighbour_skin * c["l_min"]:
                 return None
         work.x[:] = x

@@ -442,3 +442,16 @@ def spatial_order(x: np.ndarray, y: np.ndarray, cell_size: float) -> np.ndarray:
     order, *_ = cell_sort(np.ascontiguousarray(x, np.float64), np.ascontiguousarray(y, np.float64),
                           float(cell_size))
     return order
+
+
+def skin_displacement(moved_max: float, min_dx: float, max_dx: float, min_dy: float, max_dy: float) -> float:
+    """What uses up a Verlet skin, in m: for the displacements d_i of the listed particles
+    since their lists were built, the largest |d_i - c| for one common vector c, bounded by
+    the smaller of ``moved_max`` = max |d_i| (c = 0, the usual test) and the half-diagonal
+    of the displacements' bounding box (c at its centre; min/max of d_x and d_y given).
+    A pair's distance changes by at most |d_i - d_j| <= |d_i - c| + |d_j - c| for any c, so
+    lists built with a skin s l stay complete while this stays below s l / 2 either way;
+    with the box a drift common to all the ice no longer uses the skin up. Valid for
+    particle-particle pairs only: the skin is used only without walls or coast (no mirror
+    ghosts, whose displacement mirrors their parent's; ``DynamicsModel``)."""
+    return min(moved_max, 0.5 * math.hypot(max_dx - min_dx, max_dy - min_dy))

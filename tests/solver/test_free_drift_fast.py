@@ -1,5 +1,7 @@
 """The fused free-drift step (solver/free_drift_fast.py) against the general step,
 its refusals and errors, and bit-identical continuation from a checkpoint."""
+import math
+
 import numpy as np
 import pytest
 
@@ -104,6 +106,51 @@ def test_fused_step_runs_and_rebuilds(monkeypatch):
         model.step(state, forcing, 60.0)
     assert calls["fused"] == 40
     assert model._cache["x_built"] is not built     # ~1.2 km moved: rebuilt at least once
+
+
+def test_skin_displacement_bounds():
+    """The Verlet test's displacement (solver.neighbours.skin_displacement): a common
+    drift uses none of the skin, opposite moves use their full length."""
+    from solver.neighbours import skin_displacement
+
+    # every particle 700 m east and 300 m north: the box is a point
+    assert skin_displacement(math.hypot(700.0, 300.0), 700.0, 700.0, 300.0, 300.0) == 0.0
+    # two particles 100 m apart, moving 50 m away from each other: 50 m each way from the mean
+    assert skin_displacement(50.0, -50.0, 50.0, 0.0, 0.0) == pytest.approx(50.0, rel=1e-15)
+    # one particle still, one 80 m east: either bound gives 40-80 m, the box 40 m
+    assert skin_displacement(80.0, 0.0, 80.0, 0.0, 0.0) == pytest.approx(40.0, rel=1e-15)
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_common_drift_keeps_the_lists(monkeypatch, fused):
+    """Ice that drifts as one body (uniform wind, current and thickness: every particle
+    has the same velocity) keeps its lists however far it goes (here about 1 km against a
+    rebuild trigger of at most 0.15 l = 300 m, which the test of every particle's own
+    displacement fired), in the fused and in the general step, and the lists stay
+    complete: the density of the last refresh is the one summed on lists built afresh at
+    the final positions with the same smoothing lengths (to rounding: the same pairs in
+    another order; a pair missing from the kept lists would change it by ~1e-3)."""
+    from solver.neighbours import build_neighbours
+    from solver.sph import mass_density_summation
+
+    state, forcing = _case()
+    state.lat[:] = 55.0
+    forcing = uniform_forcing(state.n, u_air=8.0, v_air=-4.0, u_water=0.3, v_water=-0.1)
+    model, _ = _run(state, forcing, 1, fused, monkeypatch, derived_interval=3)
+    built = model._cache["x_built"]
+    start = state.x.copy()
+    for _ in range(41):                              # the last step is a refresh (41 + 1 = 14 x 3)
+        model.step(state, forcing, 60.0)
+    assert np.min(np.abs(state.x - start)) > 900.0
+    assert model._cache["x_built"] is built          # never rebuilt
+    work = model._cache["work"]
+    idx = model._cache["index"]
+    n = work.n_real
+    assert np.array_equal(work.x[:n], state.x[idx])
+    offsets, neighbours = build_neighbours(work.x, work.y, work.smoothing_length, n, model.kind)
+    fresh = mass_density_summation(work.x, work.y, work.mass, work.smoothing_length, n, offsets, neighbours,
+                                   model.kind)
+    _close(work.mass_density[:n], fresh, "mass_density")
 
 
 def test_open_boundary_retires_in_fused_step(monkeypatch):
