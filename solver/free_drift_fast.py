@@ -185,10 +185,10 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
 def free_drift_commit(member, idx, position, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl,
                       ref_sl, ref_density, state_x, state_y, cache_x, cache_y, work_x, work_y, update_smoothing,
                       variable_smoothing, low, high, dt):
-    """Pass 2: scatter the step into the state (state order, the members only) and into
-    the state-order position cache (state_x, state_y), then the cell-order cache and
-    workspace positions (k -> idx[k]); when ``update_smoothing`` (a refreshed density,
-    cell order, found through ``position``: k = position[i]), set
+    """Pass 2: scatter the step into the state (state order, the members only), into
+    the state-order position cache (state_x, state_y) and, in the same loop, into the
+    cell-order cache and workspace positions (k = position[i], so idx[k] = i; ``idx`` is
+    not read); when ``update_smoothing`` (a refreshed density, cell order), set
     l = l0 clip((M0 / M)^(1/2), low, high) (seed eq. 10; l = l0 without variable
     smoothing). Returns the CFL number max |V| dt / l with the new l (0 without the
     update). No fastmath: l is the same to the bit as
@@ -197,15 +197,26 @@ def free_drift_commit(member, idx, position, new_x, new_y, new_u, new_v, density
     for i in prange(member.shape[0]):
         if not member[i]:
             continue
-        x[i] = new_x[i]
-        y[i] = new_y[i]
+        xi = new_x[i]
+        yi = new_y[i]
+        x[i] = xi
+        y[i] = yi
         u[i] = new_u[i]
         v[i] = new_v[i]
-        s11[i] = 0.0
-        s22[i] = 0.0
-        s12[i] = 0.0
-        state_x[i] = new_x[i]
-        state_y[i] = new_y[i]
+        # free drift leaves the stress at zero: written only where it is not (a read
+        # costs less memory traffic than a write)
+        if s11[i] != 0.0 or s22[i] != 0.0 or s12[i] != 0.0:
+            s11[i] = 0.0
+            s22[i] = 0.0
+            s12[i] = 0.0
+        state_x[i] = xi
+        state_y[i] = yi
+        # the cell-order copies (k = position[i]) in the same loop: one parallel region
+        k = position[i]
+        cache_x[k] = xi
+        cache_y[k] = yi
+        work_x[k] = xi
+        work_y[k] = yi
         if update_smoothing:
             if variable_smoothing:
                 li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[position[i]]), low), high)
@@ -213,12 +224,6 @@ def free_drift_commit(member, idx, position, new_x, new_y, new_u, new_v, density
                 li = ref_sl[i]
             sl[i] = li
             cfl = max(cfl, math.sqrt(new_u[i] * new_u[i] + new_v[i] * new_v[i]) * dt / li)
-    for k in prange(idx.shape[0]):
-        i = idx[k]
-        cache_x[k] = new_x[i]
-        cache_y[k] = new_y[i]
-        work_x[k] = new_x[i]
-        work_y[k] = new_y[i]
     return cfl
 
 
