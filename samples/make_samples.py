@@ -489,7 +489,8 @@ thermodynamics = true
 # within 0.1 point; 5e-4 moved the peak's thickness at +8 h by 1.6 % and was not taken); the mEVP cap
 # at 300 pseudo-iterations (docs/bench/bohai-cap.md: from +30 h nearly every solve ends at the cap above
 # the bound; 300 against 500 takes 29 % fewer iterations at the peak and 23 % at +84 h, each product
-# measure within 0.5 point of the 500 cap's against a tight run; 200 moved the end points by 0.9 point)
+# measure within 0.5 point of the 500 cap's against a tight run, and within 0.15 point over six hours from
+# +30 h; 200 moved the end points by 0.9 point)
 dt_dynamics = 180.0
 dt_thermodynamics = 900.0
 dt_max_factor = 1
