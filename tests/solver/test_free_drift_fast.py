@@ -14,8 +14,8 @@ from solver.model import DynamicsModel
 from solver.params import IceParams
 from solver.rheology import make_rheology
 
-# The fused pass compiles the semi-implicit update with LLVM's reassociation and
-# contraction (FMA) like solver.momentum.free_drift_update, but around a different
+# The fused pass compiles the semi-implicit update with the fast-math flags of
+# solver.momentum.free_drift_update (contraction to FMA among them), but around a different
 # neighbourhood of operations (forcing and position update in the same loop), so
 # single operations may round differently: a few ulp per step, growing linearly over
 # the 30 steps here. Relative 1e-12 is 1e4 ulp; a wrong term (a missing tilt or
