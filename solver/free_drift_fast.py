@@ -182,13 +182,13 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
 
 
 @njit(cache=True, parallel=True)
-def free_drift_commit(member, idx, position, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl,
+def free_drift_commit(member, position, new_x, new_y, new_u, new_v, density, x, y, u, v, s11, s22, s12, sl,
                       ref_sl, ref_density, state_x, state_y, cache_x, cache_y, work_x, work_y, update_smoothing,
                       variable_smoothing, low, high, dt):
     """Pass 2: scatter the step into the state (state order, the members only), into
     the state-order position cache (state_x, state_y) and, in the same loop, into the
-    cell-order cache and workspace positions (k = position[i], so idx[k] = i; ``idx`` is
-    not read); when ``update_smoothing`` (a refreshed density, cell order), set
+    cell-order cache and workspace positions (k = position[i], the inverse of the model's
+    cell order idx[k] = i); when ``update_smoothing`` (a refreshed density, cell order), set
     l = l0 clip((M0 / M)^(1/2), low, high) (seed eq. 10; l = l0 without variable
     smoothing). Returns the CFL number max |V| dt / l with the new l (0 without the
     update). No fastmath: l is the same to the bit as
@@ -347,7 +347,7 @@ def fused_free_drift_step(model, state, forcing, dt: float) -> StepDiagnostics |
         c["floe_thickness"] = work.floe_thickness.copy()
     commit = free_drift_commit_serial if serial else free_drift_commit
     low, high = model.smoothing_bounds
-    cfl = commit(scratch["member"], idx, scratch["position"], nxt[0], nxt[1], nxt[2], nxt[3], work.mass_density,
+    cfl = commit(scratch["member"], scratch["position"], nxt[0], nxt[1], nxt[2], nxt[3], work.mass_density,
                  state.x, state.y, state.u, state.v, state.s11, state.s22, state.s12, state.smoothing_length,
                  state.reference_smoothing_length, state.reference_mass_density, scratch["x"], scratch["y"], c["x"],
                  c["y"], work.x, work.y, refresh, model.variable_smoothing, low, high, dt)

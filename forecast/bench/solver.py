@@ -159,6 +159,111 @@ def free_drift_96h(quick: bool) -> dict:
     return out
 
 
+def _skin_run(steps: int, box_test: bool) -> dict:
+    """``steps`` free-drift steps of 60 s of the 99,856-particle lattice under a wind that
+    varies smoothly over the ice (5-7 m/s east, 3-2 m/s south across it) and a 0.2 m/s
+    current; the neighbour-list rebuilds counted. ``box_test`` False puts back the Verlet test
+    on each particle's own displacement (``skin_displacement`` returning max |d_i|)."""
+    import solver.free_drift_fast as fused
+    import solver.model as model_module
+    from solver.model import DynamicsModel
+    from solver.neighbours import skin_displacement
+    from solver.params import IceParams
+    from solver.rheology import make_rheology
+    from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+
+    test = skin_displacement if box_test else (lambda moved, *box: moved)
+    builds = {"n": 0}
+    build = model_module.build_neighbours_one_pass
+
+    def counted(*args):
+        builds["n"] += 1
+        return build(*args)
+
+    saved = (model_module.skin_displacement, fused.skin_displacement, model_module.build_neighbours_one_pass)
+    model_module.skin_displacement = fused.skin_displacement = test
+    model_module.build_neighbours_one_pass = counted
+    try:
+        state = lattice_state(316, 316, 2000.0, 0.3, concentration=0.8, lat=40.0)
+        forcing = uniform_forcing(state.n, u_air=5.0 + 2.0 * state.x / state.x.max(),
+                                  v_air=-3.0 + 1.0 * state.y / state.y.max(), u_water=0.2, v_water=0.0)
+        model = DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=60)
+        model.initialise(state)
+        model.step(state, forcing, 60.0)
+        builds["n"] = 0
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        for _ in range(steps):
+            model.step(state, forcing, 60.0)
+        elapsed = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+    finally:
+        model_module.skin_displacement, fused.skin_displacement, model_module.build_neighbours_one_pass = saved
+    return {"rebuilds": builds["n"], "steps": steps, "ms_per_step": round(elapsed / steps * 1e3, 2),
+            "cpu_ms_per_step": round(cpu / steps * 1e3, 2), "load_average": _load()}
+
+
+@benchmark("solver-free-drift-skin")
+def free_drift_skin(quick: bool) -> dict:
+    """The Verlet-skin test on a smoothly drifting lattice (docs/bench/free-drift-machine.md,
+    change 2): neighbour rebuilds and time per step with the displacements' bounding box
+    against each particle's own displacement, two alternating pairs (one with --quick)."""
+    steps = 300 if quick else 1500
+    out = {}
+    for round_ in range(1 if quick else 2):
+        for name, box_test in (("own_displacement", False), ("bounding_box", True)):
+            out[f"{name}_{round_ + 1}"] = _skin_run(steps, box_test)
+    return out
+
+
+@benchmark("solver-free-drift-flags")
+def free_drift_flags(quick: bool) -> dict:
+    """Milliseconds per call of the free-drift drag-speed update (``free_drift_velocity`` in a
+    ``prange`` loop, 100,000 particles, the threads numba runs) compiled with each fast-math
+    flag set: why ``FREE_DRIFT_FASTMATH`` leaves out "reassoc" (docs/bench/free-drift-machine.md,
+    change 1). Best of 20 calls (5 with --quick) after one that compiles."""
+    import math
+
+    from numba import njit, prange
+
+    from solver.momentum import FREE_DRIFT_FASTMATH, free_drift_velocity
+
+    def compiled(flags):
+        @njit(parallel=True, fastmath=flags)
+        def update(u, v, bx, by, uw, vw, wc, h, f, ct, st, dt, ou, ov):
+            res = 0.0
+            for k in prange(u.shape[0]):
+                a, b, c = free_drift_velocity(u[k], v[k], bx[k], by[k], uw[k], vw[k], wc, h[k], f[k], ct, st, dt)
+                ou[k] = a
+                ov[k] = b
+                res += c
+            return res
+        return update
+
+    n = 100_000
+    rng = np.random.default_rng(1)
+    turn = math.radians(25.0)
+    args = (rng.normal(0, 0.1, n), rng.normal(0, 0.1, n), rng.normal(0, 1e-3, n), rng.normal(0, 1e-3, n),
+            np.full(n, 0.2), np.zeros(n), 6e-3, np.full(n, 0.3), np.full(n, 1e-4), math.cos(turn), math.sin(turn),
+            60.0, np.empty(n), np.empty(n))
+    sets = {"FREE_DRIFT_FASTMATH": set(FREE_DRIFT_FASTMATH), "with reassoc (the set before)": {*FREE_DRIFT_FASTMATH, "reassoc"},
+            "reassoc, no contract": {*FREE_DRIFT_FASTMATH, "reassoc"} - {"contract"}, "none": False}
+    out = {}
+    for name, flags in sets.items():
+        update = compiled(flags)
+        update(*args)
+        times = []
+        for _ in range(5 if quick else 20):
+            t0 = time.perf_counter()
+            update(*args)
+            times.append(time.perf_counter() - t0)
+        out[name] = {"flags": sorted(flags) if flags else [], "ms_best": round(1e3 * min(times), 2),
+                     "ms_median": round(1e3 * float(np.median(times)), 2)}
+    out["load_average"] = _load()
+    out.update(_threads())
+    return out
+
+
 @benchmark("solver-small-step")
 def small_step(quick: bool) -> dict:
     """CPU microseconds per step for the seed-sized set (7 x 7 particles): free drift,
