@@ -45,6 +45,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .blocks import block_count, block_range
 from .diagnostics import StepDiagnostics, fill_totals
 from .errors import UnstableError
 from .momentum import FREE_DRIFT_FASTMATH, free_drift_velocity
@@ -96,86 +97,149 @@ def free_drift_pass(member, alive, x, y, lat, u, v, mass, floe, sl, ref_sl,
     max_dy = -math.inf
     deg = math.pi / 180.0
     half_dt = 0.5 * dt
-    for i in prange(n):
-        if alive[i] != member[i]:
-            stale += 1
-        if not (alive[i] and member[i]):
-            continue
-        xi = x[i]
-        yi = y[i]
-        ui = u[i]
-        vi = v[i]
-        mi = mass[i]
-        hi = floe[i]
-        li = sl[i]
-        lat_i = lat[i]
-        if not (math.isfinite(xi) and math.isfinite(yi) and math.isfinite(lat_i) and math.isfinite(ui)
-                and math.isfinite(vi) and math.isfinite(mi) and math.isfinite(hi) and math.isfinite(li)
-                and math.isfinite(ref_sl[i]) and mi > 0.0 and hi > 0.0 and ref_sl[i] > 0.0):
-            bad_state += 1
-        if xi != cache_x[i] or yi != cache_y[i] or mi != cache_mass[i] or hi != cache_floe[i]:
-            stale += 1
-        ua = u_air[i]
-        va = v_air[i]
-        uw = u_water[i]
-        vw = v_water[i]
-        du = dudt[i]
-        dv = dvdt[i]
-        if not (math.isfinite(ua) and math.isfinite(va) and math.isfinite(uw) and math.isfinite(vw)
-                and math.isfinite(du) and math.isfinite(dv)):
-            bad_forcing += 1
-        inv_l2 = 1.0 / (li * li)
-        cfl_before = max(cfl_before, (ui * ui + vi * vi) * inv_l2)
-        if lat_i != lat_seen[i]:
-            lat_seen[i] = lat_i
-            coriolis[i] = two_omega * math.sin(lat_i * deg)
-        f = coriolis[i]
-        if tilt_mode == TILT_FROM_CURRENTS:
-            tilt_x = du - f * vw
-            tilt_y = dv + f * uw
-        elif tilt_mode == TILT_SSH:
-            gx = ssh_x[i]
-            gy = ssh_y[i]
-            if not (math.isfinite(gx) and math.isfinite(gy)):
-                bad_forcing += 1
-            tilt_x = -gravity * gx
-            tilt_y = -gravity * gy
-        else:
-            tilt_x = 0.0
-            tilt_y = 0.0
-        scale = air_coefficient * math.sqrt(ua * ua + va * va) / hi
-        bx = tilt_x + scale * ua
-        by = tilt_y + scale * va
-        uw_end = uw + half_dt * du
-        vw_end = vw + half_dt * dv
-        up, vp, last = free_drift_velocity(ui, vi, bx, by, uw_end, vw_end, water_coefficient, hi, f,
-                                           cos_turn, sin_turn, dt)
-        residual += last
-        if not (math.isfinite(up) and math.isfinite(vp)):
-            bad_velocity += 1
-        xn = xi + dt * up
-        yn = yi + dt * vp
-        out_x[i] = xn
-        out_y[i] = yn
-        out_u[i] = up
-        out_v[i] = vp
-        speed2 = up * up + vp * vp
-        cfl_after = max(cfl_after, speed2 * inv_l2)
-        energy2 += mi * speed2
-        total_mass += mi
-        momentum_x += mi * up
-        momentum_y += mi * vp
-        # squared displacements (libm hypot would cost 40 % of the pass); roots taken once below
-        ex = xn - x_built[i]
-        ey = yn - y_built[i]
-        moved_since_build = max(moved_since_build, ex * ex + ey * ey)
-        min_dx = min(min_dx, ex)
-        max_dx = max(max_dx, ex)
-        min_dy = min(min_dy, ey)
-        max_dy = max(max_dy, ey)
-        moved_this_step = max(moved_this_step, (xn - xi) ** 2 + (yn - yi) ** 2)
-        if use_box and not (box[0] <= xn <= box[2] and box[1] <= yn <= box[3]):
-            outside += 1
+    blocks = block_count(n)
+    sums = np.zeros((blocks, 5))  # residual, energy2, total mass, momentum x, y: added in block order
+    extremes = np.empty((blocks, 8))
+    counts = np.zeros((blocks, 5), np.int64)
+    for b in prange(blocks):
+        b_bad_state = 0
+        b_bad_forcing = 0
+        b_stale = 0
+        b_bad_velocity = 0
+        b_outside = 0
+        b_cfl_before = 0.0
+        b_cfl_after = 0.0
+        b_moved_since_build = 0.0
+        b_moved_this_step = 0.0
+        b_residual = 0.0
+        b_energy2 = 0.0
+        b_total_mass = 0.0
+        b_momentum_x = 0.0
+        b_momentum_y = 0.0
+        b_min_dx = math.inf
+        b_max_dx = -math.inf
+        b_min_dy = math.inf
+        b_max_dy = -math.inf
+        lo, hi_i = block_range(b, n)
+        for i in range(lo, hi_i):
+            if alive[i] != member[i]:
+                b_stale += 1
+            if not (alive[i] and member[i]):
+                continue
+            xi = x[i]
+            yi = y[i]
+            ui = u[i]
+            vi = v[i]
+            mi = mass[i]
+            hi = floe[i]
+            li = sl[i]
+            lat_i = lat[i]
+            if not (math.isfinite(xi) and math.isfinite(yi) and math.isfinite(lat_i) and math.isfinite(ui)
+                    and math.isfinite(vi) and math.isfinite(mi) and math.isfinite(hi) and math.isfinite(li)
+                    and math.isfinite(ref_sl[i]) and mi > 0.0 and hi > 0.0 and ref_sl[i] > 0.0):
+                b_bad_state += 1
+            if xi != cache_x[i] or yi != cache_y[i] or mi != cache_mass[i] or hi != cache_floe[i]:
+                b_stale += 1
+            ua = u_air[i]
+            va = v_air[i]
+            uw = u_water[i]
+            vw = v_water[i]
+            du = dudt[i]
+            dv = dvdt[i]
+            if not (math.isfinite(ua) and math.isfinite(va) and math.isfinite(uw) and math.isfinite(vw)
+                    and math.isfinite(du) and math.isfinite(dv)):
+                b_bad_forcing += 1
+            inv_l2 = 1.0 / (li * li)
+            b_cfl_before = max(b_cfl_before, (ui * ui + vi * vi) * inv_l2)
+            if lat_i != lat_seen[i]:
+                lat_seen[i] = lat_i
+                coriolis[i] = two_omega * math.sin(lat_i * deg)
+            f = coriolis[i]
+            if tilt_mode == TILT_FROM_CURRENTS:
+                tilt_x = du - f * vw
+                tilt_y = dv + f * uw
+            elif tilt_mode == TILT_SSH:
+                gx = ssh_x[i]
+                gy = ssh_y[i]
+                if not (math.isfinite(gx) and math.isfinite(gy)):
+                    b_bad_forcing += 1
+                tilt_x = -gravity * gx
+                tilt_y = -gravity * gy
+            else:
+                tilt_x = 0.0
+                tilt_y = 0.0
+            scale = air_coefficient * math.sqrt(ua * ua + va * va) / hi
+            bx = tilt_x + scale * ua
+            by = tilt_y + scale * va
+            uw_end = uw + half_dt * du
+            vw_end = vw + half_dt * dv
+            up, vp, last = free_drift_velocity(ui, vi, bx, by, uw_end, vw_end, water_coefficient, hi, f,
+                                               cos_turn, sin_turn, dt)
+            b_residual += last
+            if not (math.isfinite(up) and math.isfinite(vp)):
+                b_bad_velocity += 1
+            xn = xi + dt * up
+            yn = yi + dt * vp
+            out_x[i] = xn
+            out_y[i] = yn
+            out_u[i] = up
+            out_v[i] = vp
+            speed2 = up * up + vp * vp
+            b_cfl_after = max(b_cfl_after, speed2 * inv_l2)
+            b_energy2 += mi * speed2
+            b_total_mass += mi
+            b_momentum_x += mi * up
+            b_momentum_y += mi * vp
+            # squared displacements (libm hypot would cost 40 % of the pass); roots taken once below
+            ex = xn - x_built[i]
+            ey = yn - y_built[i]
+            b_moved_since_build = max(b_moved_since_build, ex * ex + ey * ey)
+            b_min_dx = min(b_min_dx, ex)
+            b_max_dx = max(b_max_dx, ex)
+            b_min_dy = min(b_min_dy, ey)
+            b_max_dy = max(b_max_dy, ey)
+            b_moved_this_step = max(b_moved_this_step, (xn - xi) ** 2 + (yn - yi) ** 2)
+            if use_box and not (box[0] <= xn <= box[2] and box[1] <= yn <= box[3]):
+                b_outside += 1
+        counts[b, 0] = b_bad_state
+        counts[b, 1] = b_bad_forcing
+        counts[b, 2] = b_stale
+        counts[b, 3] = b_bad_velocity
+        counts[b, 4] = b_outside
+        extremes[b, 0] = b_cfl_before
+        extremes[b, 1] = b_cfl_after
+        extremes[b, 2] = b_moved_since_build
+        extremes[b, 3] = b_moved_this_step
+        extremes[b, 4] = b_min_dx
+        extremes[b, 5] = b_max_dx
+        extremes[b, 6] = b_min_dy
+        extremes[b, 7] = b_max_dy
+        sums[b, 0] = b_residual
+        sums[b, 1] = b_energy2
+        sums[b, 2] = b_total_mass
+        sums[b, 3] = b_momentum_x
+        sums[b, 4] = b_momentum_y
+    # combined in block order after the loop (no parfor reduction: numba's reduction
+    # analysis does not follow the per-block accumulators)
+    for b in range(blocks):
+        bad_state += counts[b, 0]
+        bad_forcing += counts[b, 1]
+        stale += counts[b, 2]
+        bad_velocity += counts[b, 3]
+        outside += counts[b, 4]
+        cfl_before = max(cfl_before, extremes[b, 0])
+        cfl_after = max(cfl_after, extremes[b, 1])
+        moved_since_build = max(moved_since_build, extremes[b, 2])
+        moved_this_step = max(moved_this_step, extremes[b, 3])
+        min_dx = min(min_dx, extremes[b, 4])
+        max_dx = max(max_dx, extremes[b, 5])
+        min_dy = min(min_dy, extremes[b, 6])
+        max_dy = max(max_dy, extremes[b, 7])
+        residual += sums[b, 0]
+        energy2 += sums[b, 1]
+        total_mass += sums[b, 2]
+        momentum_x += sums[b, 3]
+        momentum_y += sums[b, 4]
     return (bad_state, bad_forcing, stale, bad_velocity, outside, dt * math.sqrt(cfl_before),
             dt * math.sqrt(cfl_after), math.sqrt(moved_since_build), math.sqrt(moved_this_step), min_dx, max_dx,
             min_dy, max_dy, residual, energy2, total_mass, momentum_x, momentum_y)

@@ -28,6 +28,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .blocks import block_count, block_range
+
 
 @njit(cache=True, parallel=True, fastmath=True)
 def explicit_acceleration(u_air, v_air, tilt_x, tilt_y, floe_thickness, air_coefficient, n):
@@ -179,12 +181,20 @@ def free_drift_update(u, v, bx, by, u_water, v_water, water_coefficient, floe_th
     """Free drift (no internal stress): V^{n+1} from V^n in place, the drag speed solved
     with the new velocity (``free_drift_velocity``). Returns the sum over particles of the
     last squared Newton change of the drag speed, (m/s)^2."""
+    blocks = block_count(n)
+    sums = np.zeros(blocks)  # added in block order: the same bits under any threading layer (solver.blocks)
+    for b in prange(blocks):
+        lo, hi = block_range(b, n)
+        part = 0.0
+        for k in range(lo, hi):
+            unew, vnew, last = free_drift_velocity(u[k], v[k], bx[k], by[k], u_water[k], v_water[k],
+                                                   water_coefficient, floe_thickness[k], coriolis[k],
+                                                   cos_turn, sin_turn, dt)
+            u[k] = unew
+            v[k] = vnew
+            part += last
+        sums[b] = part
     residual = 0.0
-    for k in prange(n):
-        unew, vnew, last = free_drift_velocity(u[k], v[k], bx[k], by[k], u_water[k], v_water[k],
-                                               water_coefficient, floe_thickness[k], coriolis[k],
-                                               cos_turn, sin_turn, dt)
-        u[k] = unew
-        v[k] = vnew
-        residual += last
+    for b in range(blocks):
+        residual += sums[b]
     return residual

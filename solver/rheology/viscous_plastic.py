@@ -31,6 +31,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from ..blocks import block_count, block_range
 from ..errors import UnstableError
 from ..half_pairs import build_half_pairs, chunk_bounds
 from ..momentum import (FREE_DRIFT_FASTMATH, free_drift_velocity, semi_implicit_constants, semi_implicit_velocity,
@@ -293,6 +294,9 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
     keep = n_active - int(error_exclude * n_active)
     watch = stop_on_error and method == MEVP and stall_window > 0
     least = np.zeros(max_iterations if watch else 0)   # m_p = min_{i <= p} E_i untrimmed (stall test)
+    blocks = block_count(n_real)
+    block_sq = np.zeros(blocks)
+    block_scaled = np.zeros(blocks)
     done = 0
     iterations = max_iterations if n_active > 0 else 0
     for it in range(iterations):
@@ -336,41 +340,50 @@ def pseudo_iterations(method, n_real, u, v, u_old, v_old, mass_density, smoothin
             q[i, 0] = s11[i] * inv_sq
             q[i, 1] = s22[i] * inv_sq
             q[i, 2] = s12[i] * inv_sq
-        # velocity from sigma^{p+1}
+        # velocity from sigma^{p+1}; the sums per block, added in block order (solver.blocks)
+        for b in prange(blocks):
+            part_sq = 0.0
+            part_scaled = 0.0
+            lo, hi = block_range(b, n_real)
+            for k in range(lo, hi):
+                if frozen[k]:
+                    continue
+                ax, ay = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
+                if method == MEVP:
+                    beta = relaxation[k]
+                    gamma = 1.0
+                    uo = u_old[k]
+                    vo = v_old[k]
+                elif method == EVP:
+                    beta = float(max_iterations)
+                    gamma = 0.0
+                    uo = uv[k, 0]
+                    vo = uv[k, 1]
+                else:
+                    beta = 0.0
+                    gamma = 1.0
+                    uo = u_old[k]
+                    vo = v_old[k]
+                un, vn = semi_implicit_velocity(uv[k, 0], uv[k, 1], u_old[k], v_old[k], uo, vo, ax, ay,
+                                                bx[k], by[k], u_water[k], v_water[k], water_coefficient,
+                                                floe_thickness[k], coriolis[k], cos_turn, sin_turn,
+                                                beta, gamma, dt)
+                du = un - uv[k, 0]
+                dv = vn - uv[k, 1]
+                step_sq = du * du + dv * dv
+                part_sq += step_sq
+                if stop_on_error:
+                    scaled[k] = beta * math.sqrt(step_sq)
+                    part_scaled += beta * beta * step_sq
+                uv[k, 0] = un
+                uv[k, 1] = vn
+            block_sq[b] = part_sq
+            block_scaled[b] = part_scaled
         sq = 0.0
         sq_scaled = 0.0
-        for k in prange(n_real):
-            if frozen[k]:
-                continue
-            ax, ay = stress_divergence_weighted(k, q, offsets, neighbours, mdw_x, mdw_y)
-            if method == MEVP:
-                beta = relaxation[k]
-                gamma = 1.0
-                uo = u_old[k]
-                vo = v_old[k]
-            elif method == EVP:
-                beta = float(max_iterations)
-                gamma = 0.0
-                uo = uv[k, 0]
-                vo = uv[k, 1]
-            else:
-                beta = 0.0
-                gamma = 1.0
-                uo = u_old[k]
-                vo = v_old[k]
-            un, vn = semi_implicit_velocity(uv[k, 0], uv[k, 1], u_old[k], v_old[k], uo, vo, ax, ay,
-                                            bx[k], by[k], u_water[k], v_water[k], water_coefficient,
-                                            floe_thickness[k], coriolis[k], cos_turn, sin_turn,
-                                            beta, gamma, dt)
-            du = un - uv[k, 0]
-            dv = vn - uv[k, 1]
-            step_sq = du * du + dv * dv
-            sq += step_sq
-            if stop_on_error:
-                scaled[k] = beta * math.sqrt(step_sq)
-                sq_scaled += beta * beta * step_sq
-            uv[k, 0] = un
-            uv[k, 1] = vn
+        for b in range(blocks):
+            sq += block_sq[b]
+            sq_scaled += block_scaled[b]
         _refresh_ghost_velocity(n_real, uv, ghost_parent, ghost_reflection)
         residual = math.sqrt(sq / max(n_active, 1))
         history[it] = residual
