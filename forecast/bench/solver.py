@@ -8,6 +8,7 @@ when both threads are busy) is what the code costs, the wall time what it took.
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -420,3 +421,52 @@ def _plot_mehlmann(state, divergence, shear, hours, path: Path) -> None:
     fig.suptitle(f"Mehlmann et al. (2021) box, {state.n_alive} SPH particles, mEVP, after {hours:g} h")
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def layer_probe(steps: int, solves: int) -> dict:
+    """One process's measurement for ``solver-threading-layers`` (the layer is the one
+    this process's first kernel launch fixed): ``steps`` free-drift steps of the 96-h
+    bench, then ``solves`` mEVP throughput solves, Gaussian and Wendland."""
+    import numba
+
+    _, run = _free_drift_run(60, steps)
+    rates = {"gaussian": [], "wendland": []}
+    cpu = {"gaussian": [], "wendland": []}
+    for _ in range(solves):
+        result = mevp_throughput(False)
+        for kernel in rates:
+            rates[kernel].append(round(result[kernel]["particle_iterations_per_s"] / 1e6, 2))
+            cpu[kernel].append(result[kernel]["cpu_seconds"])
+    return {"layer": numba.threading_layer(), "free_drift_ms_per_step": run["ms_per_step"],
+            "free_drift_cpu_ms_per_step": run["cpu_ms_per_step"],
+            "mevp_gaussian_M_per_s": rates["gaussian"], "mevp_wendland_M_per_s": rates["wendland"],
+            "mevp_gaussian_cpu_s": cpu["gaussian"], "load_average": _load()}
+
+
+@benchmark("solver-threading-layers")
+def threading_layers(quick: bool) -> dict:
+    """numba's threading layers against each other on the free-drift bench's step and the
+    mEVP throughput case: one fresh process per layer (tbb, the default; workqueue; GNU
+    OpenMP, spinning), in turn, two rounds; then the same beside two busy-loop processes
+    (a shared machine). docs/bench/threading-layer.md."""
+    steps, solves, rounds = (120, 1, 1) if quick else (600, 3, 2)
+    script = ("import json, sys; from forecast.bench.solver import layer_probe; "
+              f"print(json.dumps(layer_probe({steps}, {solves})))")
+    root = Path(__file__).resolve().parents[2]
+    out: dict = {}
+    for condition in ("quiet", "beside_two_busy_processes"):
+        hogs = []
+        if condition != "quiet":
+            hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+        try:
+            for round_ in range(rounds):
+                for layer in ("tbb", "workqueue", "omp"):
+                    env = {**os.environ, "NUMBA_THREADING_LAYER": layer}
+                    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=root, capture_output=True,
+                                          text=True, check=True)
+                    out[f"{condition}_round{round_ + 1}_{layer}"] = json.loads(done.stdout.strip().splitlines()[-1])
+        finally:
+            for hog in hogs:
+                hog.kill()
+                hog.wait()
+    return out

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from forecast.report.figures import draw_map, draw_timeseries
 from forecast.report.html import render_html
-from forecast.report.runinfo import physics_record, software_versions
+from forecast.report.runinfo import parallel_record, physics_record, software_versions
 from forecast.report.summary import drift_statistics, summary_series
 from forecast.risk import assess_platform, site_series
 from forecast.scene import canonical_json, input_digests
@@ -81,6 +81,7 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
         "bookkeeping": book.as_dict(), "grid_volume_error_max": worst_volume,
         "resumed_from_iteration": resumed_from, "warnings": warnings,
         "timings_s": {k: round(v, 4) for k, v in timings.items()}, "versions": software_versions(),
+        "parallel": parallel_record(),
         "created": wallclock.strftime("%Y-%m-%dT%H:%M:%SZ", wallclock.gmtime()),
     }
     _json(run, work / "run.json")

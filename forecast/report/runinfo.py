@@ -23,6 +23,21 @@ def software_versions() -> dict[str, str]:
     return versions
 
 
+def parallel_record() -> dict:
+    """The threading layer and thread count the run's kernels used (solver/__init__.py
+    chooses tbb, or workqueue with the reason), for comparing run times between runs."""
+    import numba
+
+    import solver
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel was launched in this process
+        layer = f"{numba.config.THREADING_LAYER} (no parallel kernel launched)"
+    return {"threading_layer": layer, "threads": numba.get_num_threads(),
+            "tbb_fallback_reason": solver.THREADING_LAYER_FALLBACK}
+
+
 def physics_record(scene, inputs, book) -> dict[str, dict]:
     """Each physics term: ran (with how) or skipped (with why)."""
     phys, num = scene.physics, scene.numerics

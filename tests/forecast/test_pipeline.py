@@ -297,6 +297,8 @@ def test_reports(fast_run):
                                   run["scene"]["forcing"]["atmosphere"], run["scene"]["forcing"]["tides"])}
     assert run["scene"]["physics"]["ice_strength"] == 1.0e4, "defaults are filled"
     assert run["versions"]["icedrift"]
+    # The layer the kernels ran on: tbb, the default, with the pinned wheel installed.
+    assert run["parallel"]["threading_layer"] == "tbb" and run["parallel"]["tbb_fallback_reason"] is None
 
 
 def test_two_runs_are_bit_identical(scene_dir, fast_run, tmp_path):

@@ -125,10 +125,7 @@ def test_derived_interval_refresh_matches_every_step():
         DynamicsModel(IceParams(), make_rheology("free-drift"), derived_interval=0)
 
 
-@pytest.mark.parametrize("chosen, expected", [(None, "workqueue"), ("omp", "omp")])
-def test_threading_layer_default_respects_the_user(chosen, expected):
-    """Importing solver picks the workqueue layer (docs/bench/solver.md) unless
-    NUMBA_THREADING_LAYER chose one; the layer is the one the first kernel launch uses."""
+def _layer_after_a_launch(chosen: str | None, preamble: str = "") -> list[str]:
     import os
     import subprocess
     import sys
@@ -136,10 +133,30 @@ def test_threading_layer_default_respects_the_user(chosen, expected):
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
     if chosen:
         env["NUMBA_THREADING_LAYER"] = chosen
-    script = ("import numpy as np, numba, solver\n"
+    script = (preamble + "import numpy as np, numba, solver\n"
               "from solver.sph import mass_density_summation\n"
               "x = np.zeros(2); mass_density_summation(x, x, x + 1, x + 1, 2, np.zeros(3, np.int64), "
               "np.zeros(0, np.int32), 0)\n"
-              "print(numba.config.THREADING_LAYER, numba.threading_layer())")
+              "print(numba.config.THREADING_LAYER, numba.threading_layer(), solver.THREADING_LAYER_FALLBACK)")
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.split() == [expected, expected]
+    return out.stdout.strip().split(maxsplit=2)
+
+
+@pytest.mark.parametrize("chosen, expected", [(None, "tbb"), ("workqueue", "workqueue"), ("omp", "omp"),
+                                              ("tbb", "tbb")])
+def test_threading_layer_default_respects_the_user(chosen, expected):
+    """Importing solver picks the tbb layer (docs/bench/threading-layer.md), loading the
+    pinned wheel's library that is not on the loader's path, unless NUMBA_THREADING_LAYER
+    chose one; the layer is the one the first kernel launch uses."""
+    assert _layer_after_a_launch(chosen) == [expected, expected, "None"]
+
+
+def test_threading_layer_falls_back_to_workqueue_with_the_reason():
+    """Without a loadable tbb (here: the package made unfindable) the solver runs on
+    workqueue and says why, for run.json."""
+    hide = ("import importlib.metadata as m, ctypes\n"
+            "def missing(name): raise m.PackageNotFoundError(name)\n"
+            "m.distribution = missing\n")
+    layer, launched, reason = _layer_after_a_launch(None, hide)
+    assert (layer, launched) == ("workqueue", "workqueue")
+    assert reason == "the tbb package is not installed"
