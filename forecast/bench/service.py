@@ -114,8 +114,11 @@ def service_load(quick: bool) -> dict:
     try:
         done = client.post("/v1/forecasts", json=scene(name="bench-done")).json()["id"]
         wait_for(client, f"/v1/forecasts/{done}", lambda b: b["status"] == "succeeded", timeout_s=300)
+        # viscous-plastic, so that it computes through both load phases (a free-drift run of
+        # the same size finished within the first 30 s on the Intel machine, 2026-12-15)
         busy = client.post("/v1/forecasts", json=scene(name="bench-busy", duration_hours=60.0,
-                                                        ice={"spacing_m": 250.0})).json()["id"]
+                                                        ice={"spacing_m": 250.0},
+                                                        physics={"rheology": "viscous-plastic"})).json()["id"]
         wait_for(client, f"/v1/forecasts/{busy}", lambda b: b["status"] == "running" and b["progress"] > 0,
                  timeout_s=300)
         paths = [f"/v1/forecasts/{busy}", f"/v1/forecasts/{done}", "/v1/forecasts?limit=20",
