@@ -109,3 +109,48 @@ def test_mevp_full_lists_sums_are_the_same_on_one_and_two_threads(monkeypatch):
     h2, e2, u2 = _threads(2, run)
     assert np.array_equal(h1, h2) and np.array_equal(e1, e2) and np.array_equal(u1, u2)
     assert h1[-1] > 0.0 and e1[-1] > 0.0
+
+
+_LAYER_RUN = """
+import hashlib, numba, numpy as np, solver
+from forecast.verify.dynamics_common import lattice_state, uniform_forcing
+from solver.model import DynamicsModel
+from solver.params import IceParams
+from solver.rheology import make_rheology
+rng = np.random.default_rng(3)
+state = lattice_state(75, 75, 2000.0, thickness=0.5, lat=40.0)
+state.x += rng.uniform(-200.0, 200.0, state.n)
+state.y += rng.uniform(-200.0, 200.0, state.n)
+forcing = uniform_forcing(state.n, u_air=rng.normal(10, 3, state.n), v_air=rng.normal(-5, 3, state.n))
+digest = hashlib.sha256()
+for lists in ("half", "full"):
+    for name in ("viscous-plastic", "free-drift"):
+        s = state.copy()
+        options = {"pair_lists": lists} if name == "viscous-plastic" else {}
+        model = DynamicsModel(IceParams(), make_rheology(name, **options), walls=(-2000.0, -2000.0, 152000.0, 152000.0))
+        model.initialise(s)
+        for _ in range(3):
+            d = model.step(s, forcing, 600.0)
+            digest.update(np.array([d.iterations, d.residual, d.kinetic_energy, d.momentum_x, d.momentum_y]).tobytes())
+        for a in (s.x, s.y, s.u, s.v, s.s11, s.s22, s.s12):
+            digest.update(a.tobytes())
+print(numba.threading_layer(), digest.hexdigest())
+"""
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads")
+def test_two_layers_give_the_same_bits():
+    """5,625 particles on two threads (above the model's one-thread threshold), three
+    600-s steps of mEVP on the half and the full lists and of free drift, in a process
+    on each layer: the states and the step diagnostics are the same bits."""
+    import os
+    import subprocess
+    import sys
+
+    seen = {}
+    for layer in ("tbb", "workqueue"):
+        env = {**os.environ, "NUMBA_THREADING_LAYER": layer, "NUMBA_NUM_THREADS": "2"}
+        out = subprocess.run([sys.executable, "-c", _LAYER_RUN], env=env, capture_output=True, text=True, check=True)
+        ran, digest = out.stdout.split()
+        seen[ran] = digest
+    assert set(seen) == {"tbb", "workqueue"} and len(set(seen.values())) == 1, seen
