@@ -10,11 +10,12 @@ cannot be loaded or numba finds it incompatible, the layer is ``workqueue`` and
 ``THREADING_LAYER_FALLBACK`` says why (run.json records the layer that ran). The layer is
 fixed at the first parallel launch, so this import, which precedes every solver kernel,
 is the one place that sets it. Measured on the 2-core Intel build machine
-(docs/bench/threading-layer.md): quiet, tbb gives 1.3-1.5x workqueue's mEVP throughput and
-a 25-30 % shorter free-drift step, because workqueue's sleeping workers wake 0.3-0.9 ms
-late in every parallel loop; beside two busy processes the free-drift step costs the
-same and mEVP loses up to a quarter. tbb is thread- and fork-safe (workqueue aborts the
-process when two Python threads launch kernels at once; GNU OpenMP is not fork-safe).
+(docs/bench/threading-layer.md): quiet, tbb gives 1.5x workqueue's mEVP throughput and a
+30 % shorter free-drift step, because workqueue's sleeping workers wake 0.3-0.9 ms late
+in every parallel loop; beside two busy processes the free-drift step is still 15-25 %
+shorter and mEVP loses 30 %. tbb is thread- and fork-safe (workqueue aborts the process
+when two Python threads launch kernels at once; GNU OpenMP is not fork-safe). Parallel
+sums add in fixed blocks (solver.blocks), so results do not depend on the layer.
 
 pip puts the wheel's libtbb.so.12 under ``<prefix>/lib``, which is not on the dynamic
 loader's path (conda's is), so numba's tbb extension would not find it. Loading it here
