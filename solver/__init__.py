@@ -1,7 +1,8 @@
 """icedrift solver: Lagrangian SPH sea-ice dynamics and column thermodynamics.
 
 Array in, array out. This package never opens a file, reads the environment or
-prints; it returns diagnostics and warnings for the caller to act on.
+prints (its one load at import is the tbb library, below); it returns diagnostics and
+warnings for the caller to act on.
 
 Threading layer. numba's parallel kernels run on the ``tbb`` layer (oneTBB, the pinned
 ``tbb`` wheel) unless the user chose one (``NUMBA_THREADING_LAYER``, which numba reads
