@@ -1,6 +1,6 @@
 """Service benchmarks (``icedrift bench service`` and ``icedrift bench service-schema``).
 
-service: 50 concurrent HTTP clients poll a computing forecast's status, list the
+service: 50 concurrent HTTP clients (two client processes) poll a computing forecast's status, list the
 forecasts and download a finished forecast's products, on loopback, while the worker
 computes. Each client asks about once a second (a poller); then the same clients go
 back to back (saturation). Reports latency percentiles and errors for both (target for
@@ -15,6 +15,7 @@ Both start ``icedrift serve`` in a subprocess with inputs written by
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import os
 import random
 import shutil
@@ -34,6 +35,10 @@ from forecast.bench.service_server import Server, wait_for
 
 TOKEN = "bench-token-5d1e"
 CLIENTS = 50
+# The clients' own event loop was the poll tail when all 50 ran in one process: the same
+# clients from one process and from two gave p99 113-287 and 31-41 ms against the same
+# idle API (docs/bench/service.md, 2026-12-15). Two processes, one per core.
+CLIENT_PROCESSES = 2
 POLL_INTERVAL_S = 1.0
 
 
@@ -61,17 +66,32 @@ async def _client_loop(base_url: str, paths: list[str], until: float, latencies:
                 await asyncio.sleep(rng.uniform(0.5, 1.5) * think_s)
 
 
-async def _load(base_url: str, paths: list[str], seconds: float, think_s: float) -> tuple[list, list]:
-    """CLIENTS clients for ``seconds``; each waits about ``think_s`` between its requests
-    (0: back to back, which measures saturation rather than a poller's experience)."""
+async def _load_clients(base_url: str, paths: list[str], seconds: float, think_s: float, first: int,
+                        count: int) -> tuple[list, list]:
     latencies: list[float] = []
     errors: list[str] = []
     until = time.monotonic() + seconds
-    rng = random.Random(1)
+    rng = random.Random(1 + first)
     # Stagger the clients over the paths so that every kind of request runs all the time.
     await asyncio.gather(*(_client_loop(base_url, paths[i % len(paths):] + paths[:i % len(paths)], until,
-                                        latencies, errors, think_s, rng) for i in range(CLIENTS)))
+                                        latencies, errors, think_s, rng) for i in range(first, first + count)))
     return latencies, errors
+
+
+def _load_part(args: tuple) -> tuple[list, list]:
+    return asyncio.run(_load_clients(*args))
+
+
+def _load(base_url: str, paths: list[str], seconds: float, think_s: float) -> tuple[list, list]:
+    """CLIENTS clients for ``seconds``, in CLIENT_PROCESSES processes; each waits about
+    ``think_s`` between its requests (0: back to back, which measures saturation rather
+    than a poller's experience)."""
+    share = CLIENTS // CLIENT_PROCESSES
+    jobs = [(base_url, paths, seconds, think_s, k * share, share if k < CLIENT_PROCESSES - 1 else CLIENTS - k * share)
+            for k in range(CLIENT_PROCESSES)]
+    with multiprocessing.get_context("spawn").Pool(CLIENT_PROCESSES) as pool:
+        parts = pool.map(_load_part, jobs)
+    return [t for lat, _ in parts for t in lat], [e for _, err in parts for e in err]
 
 
 def _percentiles(latencies: list[float], errors: list[str], seconds: float, prefix: str) -> dict:
@@ -128,13 +148,13 @@ def service_load(quick: bool) -> dict:
         api = psutil.Process(server.process.pid)
         cpu_before = sum(api.cpu_times()[:2])
         # Pollers: each client asks about once a second (status, list, downloads in turn).
-        polling = _percentiles(*asyncio.run(_load(server.url, paths, seconds, POLL_INTERVAL_S)), seconds, "poll")
+        polling = _percentiles(*_load(server.url, paths, seconds, POLL_INTERVAL_S), seconds, "poll")
         # CPU the API process spent per request: what the latency costs on an idle machine.
         api_cpu_ms = (sum(api.cpu_times()[:2]) - cpu_before) / max(polling["poll_requests"], 1) * 1000.0
         server_side = _server_share_within(client.get("/metrics").text, "0.2")
         running_after_poll = client.get(f"/v1/forecasts/{busy}").json()["status"] == "running"
         # Saturation: the same 50 clients back to back.
-        saturation = _percentiles(*asyncio.run(_load(server.url, paths, seconds / 2, 0.0)), seconds / 2, "burst")
+        saturation = _percentiles(*_load(server.url, paths, seconds / 2, 0.0), seconds / 2, "burst")
         load_after = os.getloadavg()[0]
         still = client.get(f"/v1/forecasts/{busy}").json()
         sizes = {p: len(client.get(p).content) for p in paths[3:]}
