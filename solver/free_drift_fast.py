@@ -283,7 +283,7 @@ def free_drift_commit(member, position, new_x, new_y, new_u, new_v, density, x, 
         work_y[k] = yi
         if update_smoothing:
             if variable_smoothing:
-                li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[position[i]]), low), high)
+                li = ref_sl[i] * min(max(math.sqrt(ref_density[i] / density[k]), low), high)
             else:
                 li = ref_sl[i]
             sl[i] = li

@@ -5,6 +5,8 @@ from __future__ import annotations
 import gc
 import json
 import os
+import platform
+import sys
 from pathlib import Path
 
 import netCDF4
@@ -297,8 +299,12 @@ def test_reports(fast_run):
                                   run["scene"]["forcing"]["atmosphere"], run["scene"]["forcing"]["tides"])}
     assert run["scene"]["physics"]["ice_strength"] == 1.0e4, "defaults are filled"
     assert run["versions"]["icedrift"]
-    # The layer the kernels ran on: tbb, the default, with the pinned wheel installed.
-    assert run["parallel"]["threading_layer"] == "tbb" and run["parallel"]["tbb_fallback_reason"] is None
+    # The layer the kernels ran on: tbb where pyproject pins its wheel (linux x86-64),
+    # elsewhere workqueue with the reason recorded.
+    if sys.platform == "linux" and platform.machine() == "x86_64":
+        assert run["parallel"]["threading_layer"] == "tbb" and run["parallel"]["tbb_fallback_reason"] is None
+    else:
+        assert run["parallel"]["threading_layer"] == "workqueue" and run["parallel"]["tbb_fallback_reason"]
 
 
 def test_two_runs_are_bit_identical(scene_dir, fast_run, tmp_path):
