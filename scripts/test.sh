@@ -2,9 +2,8 @@
 # Install icedrift with its test extras into .venv and run the test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test,distributed]'
+# skipped when .venv already holds this install (scripts/install.sh)
+source scripts/install.sh "test,distributed"
 # The map page's browser test drives Debian's chromium (Playwright downloads no browser).
 # Installed once when missing and running as root; the test skips, saying why, without it.
 if [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
