@@ -1,20 +1,20 @@
 """The seed case (Ji and Yue 2001; shared PHYSICS.md section 6) through the pipeline.
 
-The sample scene samples/liaodong_1999/scene.toml runs as is, shortened by an overlay
-to SEED_HOURS (default 12.5 h, about one M2 cycle, a CI-sized run; the full 96 h is the bench-marked test at
-the end). What the paper reports, and what is asserted:
+The sample scene samples/liaodong_1999/scene.toml runs as is, over the paper's whole 96 h
+(about 3 s a run), once viscous-plastic and once as free drift, with the light products. What
+the paper reports, and what is asserted:
 - the ice drifts south/south-west (the centroid's bearing lies between 168.75 and 236.25 deg,
-  compass points S to SW; docs/seed-case.md item 5);
+  compass points S to SW; docs/seed-case.md item 5), and most of it has passed south of
+  JZ20-2 by 02-11 17:00;
 - mean thickness and mean concentration decrease;
+- the covered area grows to about 1.5 times;
 - the mean velocity reverses with the tide (the along-axis component changes sign);
 - free drift (no internal stress) has a less uniform velocity field (asserted) and more divergence
-  (a strict expected failure: not reproduced, docs/seed-case.md item 3);
-- the covered area grows to about 1.5 times in 96 h (full-length test).
+  (a strict expected failure: not reproduced, docs/seed-case.md item 3).
 """
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import netCDF4
@@ -25,7 +25,7 @@ from forecast.pipeline import run_forecast
 from forecast.scene import load_scene
 
 SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "scene.toml"
-SEED_HOURS = float(os.environ.get("ICEDRIFT_SEED_HOURS", "12.5"))
+SEED_HOURS = 96.0
 LIGHT = ['output.products=["fields.nc", "particles.nc", "report.json"]', "output.checkpoint_interval_hours=0"]
 
 pytestmark = pytest.mark.skipif(not SAMPLE.exists(), reason="samples/liaodong_1999 is not in this checkout")
@@ -33,7 +33,8 @@ pytestmark = pytest.mark.skipif(not SAMPLE.exists(), reason="samples/liaodong_19
 
 def _run(tmp_path_factory, label: str, *overrides: str):
     out = tmp_path_factory.mktemp(label)
-    scene = load_scene(SAMPLE, [f"duration_hours={SEED_HOURS:g}", *LIGHT, *overrides])
+    scene = load_scene(SAMPLE, [*LIGHT, *overrides])
+    assert scene.duration_hours == SEED_HOURS, "the sample runs the paper's 96 h"
     run_forecast(scene, out)
     return out, json.loads((out / "report.json").read_text())
 
@@ -118,12 +119,10 @@ def test_free_drift_diverges_more_than_viscous_plastic(vp_run, free_drift_run):
     assert fd["summary"]["mean_concentration"][-1] < vp["summary"]["mean_concentration"][-1]
 
 
-@pytest.mark.bench
-def test_full_96_hours(tmp_path):
-    out = tmp_path / "full"
-    scene = load_scene(SAMPLE, LIGHT)
-    run_forecast(scene, out)
-    report = json.loads((out / "report.json").read_text())
+def test_most_ice_has_passed_jz20_2_and_the_area_has_grown(vp_run):
+    out, report = vp_run
+    assert report["summary"]["time"][-1] == "1999-02-12T06:00:00Z", "the paper's 96 h"
+    scene = load_scene(SAMPLE)
     jz20 = next(p for p in scene.platforms if p.name == "JZ20-2")
     with netCDF4.Dataset(out / "particles.nc") as nc:
         index = int(np.argmin(np.abs(nc["time"][:] - 83.0)))  # 1999-02-11 17:00, 83 h after the start
