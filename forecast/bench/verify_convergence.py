@@ -7,9 +7,11 @@
 - ``verify-mehlmann-lattices``: the Mehlmann et al. (2021) box at 8 km for 2 days
   on the regular lattice and on a jittered one; orientation histograms of the
   high-shear field and the figures docs/figures/mehlmann_box*.png.
+- ``verify-hunke-box``: the Hunke (2001) box (CICE box2001) for 9 days, its checks,
+  mEVP cost and the figure docs/figures/hunke_box.png.
 
 Each row reports the process CPU seconds and the 1-minute load average. Results are
-recorded in docs/solver.md ("1-D ridging" and "The Mehlmann box figure").
+recorded in docs/solver.md ("1-D ridging", "The Mehlmann box figure" and "The Hunke box").
 """
 from __future__ import annotations
 
@@ -182,6 +184,68 @@ def mehlmann_lattices(quick: bool) -> dict:
     return out
 
 
+@benchmark("verify-hunke-box")
+def hunke_box(quick: bool) -> dict:
+    """The Hunke (2001) box (CICE box2001) for 9 days (quick: 1 day) at 1-h steps: the
+    numbers of the ``dynamics-hunke-box`` case, the mEVP cost, and the figure
+    docs/figures/hunke_box.png (concentration, speed and drift, divergence, shear)."""
+    from forecast.verify.dynamics_hunke import hunke_case, run_hunke
+
+    days = 1.0 if quick else 9.0
+    out: dict = {"load_start": _load()}
+    t0, c0 = time.perf_counter(), time.process_time()
+    state, model, history, _ = run_hunke(days)
+    out["run"] = {"days": days, "particles": state.n, "steps": len(history),
+                  "wall_s": round(time.perf_counter() - t0, 1), "cpu_s": round(time.process_time() - c0, 1),
+                  "mean_iterations": round(float(np.mean([d.iterations for d in history])), 1),
+                  "max_iterations": int(max(d.iterations for d in history))}
+    divergence, shear = model.strain_rates(state)
+    path = FIGURES / f"hunke_box{'_quick' if quick else ''}.png"
+    _plot_hunke(state, divergence, shear, days, path)
+    out["figure"] = str(path)
+    out["checks"] = {r.quantity: {"measured": r.measured, "tolerance": r.tolerance, "passed": r.passed}
+                     for r in hunke_case(quick)}
+    out["load_end"] = _load()
+    return out
+
+
+def _plot_hunke(state, divergence, shear, days: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.tri as mtri
+
+    from forecast.verify.dynamics_hunke import BOX
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x, y = state.x / 1e3, state.y / 1e3
+    tri = mtri.Triangulation(x, y)
+    speed = np.hypot(state.u, state.v)
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.6), constrained_layout=True)
+    panels = [
+        (state.concentration, "concentration A (1)", "Blues", (0.0, 1.0)),
+        (speed, "ice speed (m/s) and drift", "magma", None),
+        (divergence * 86400.0, "divergence (1/day)", "RdBu_r", (-0.05, 0.05)),
+        (np.log10(np.maximum(shear * 86400.0, 1e-5)), "log10 shear (1/day)", "viridis", (-4, 0)),
+    ]
+    for ax, (values, label, cmap, lims) in zip(axes, panels):
+        kwargs = {} if lims is None else {"vmin": lims[0], "vmax": lims[1]}
+        im = ax.tripcolor(tri, values, shading="gouraud", cmap=cmap, **kwargs)
+        ax.set_aspect("equal")
+        ax.set_xlim(0, BOX / 1e3)
+        ax.set_ylim(0, BOX / 1e3)
+        ax.set_xlabel("x (km)")
+        ax.set_ylabel("y (km)")
+        ax.set_title(label)
+        fig.colorbar(im, ax=ax, shrink=0.85)
+    sub = (np.arange(state.n) % 80 % 3 == 0) & (np.arange(state.n) // 80 % 3 == 0)
+    axes[1].quiver(x[sub], y[sub], state.u[sub], state.v[sub], color="white", scale=3.0, width=0.003)
+    fig.suptitle(f"Hunke (2001) box (CICE box2001), {state.n} SPH particles at 16 km, mEVP, after {days:g} days")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _plot_orientations(angles: dict, path: Path, spacing: float) -> None:
     import matplotlib.pyplot as plt
 
@@ -214,7 +278,7 @@ def _main() -> None:
         print(json.dumps(ridging_figure(spacings=(1000.0, 700.0, 500.0), wall_reaction=True, dt=60.0,
                                         path=FIGURES / "ridging_profiles_wall_reaction.png"), indent=1))
         return
-    fn = mehlmann_lattices if name == "mehlmann" else ridging_convergence
+    fn = {"mehlmann": mehlmann_lattices, "hunke": hunke_box}.get(name, ridging_convergence)
     print(json.dumps(fn(quick), indent=1))
 
 
