@@ -48,34 +48,51 @@ def _write_json(data: dict, path: Path) -> None:
 
 
 def export_particles(particles_nc: Path, path: Path) -> int:
-    """Write particles.geojson from particles.nc; returns the number of features."""
-    features = []
+    """Write particles.geojson from particles.nc; returns the number of features.
+
+    The features are encoded and written one at a time, so memory holds one feature's
+    objects, not the whole collection's: for the Bohai storm's 54,701 trajectories of 33
+    positions the one-document form peaked at 810 MB above the process's baseline
+    (docs/bench/bohai-96h.md, "Peak memory"). The bytes are those of one ``json.dumps`` of
+    the whole collection with the same separators (the encoding is compositional)."""
+    encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
     with netCDF4.Dataset(particles_nc) as nc:
         lon = np.ma.filled(nc["lon"][:].astype(float), np.nan)
         lat = np.ma.filled(nc["lat"][:].astype(float), np.nan)
+        valid = np.isfinite(lon) & np.isfinite(lat)
+        # each particle's last active record (0 where it has none: such particles are skipped)
+        last_index = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1) if valid.size else np.zeros(0, int)
+        rows = np.arange(valid.shape[0])
         ids = np.asarray(nc["trajectory"][:])
-        final = {name: np.ma.filled(nc[name][:].astype(float), np.nan)
+        # only the values at the last active record are kept, one variable read at a time
+        final = {name: np.ma.filled(nc[name][:].astype(float), np.nan)[rows, last_index]
                  for name in ("u", "v", "mass", "thickness", "concentration")}
         active_at_end = np.ma.filled(nc["alive"][:, -1], 0) == 1
         times = iso_times(nc["time"])
-    valid = np.isfinite(lon) & np.isfinite(lat)
-    for k in range(ids.size):
-        index = np.flatnonzero(valid[k])
-        if index.size == 0:
-            continue
-        coords = np.column_stack([lon[k, index], lat[k, index]]).tolist()
-        if len(coords) == 1:
-            coords.append(list(coords[0]))  # RFC 7946 LineString: two or more positions
-        last = int(index[-1])
-        props = {"id": int(ids[k]), "time": times[last], "active": bool(active_at_end[k])}
-        for key, name in (("u_east_m_s", "u"), ("v_north_m_s", "v"), ("mass_kg", "mass"),
-                          ("thickness_m", "thickness"), ("concentration", "concentration")):
-            value = final[name][k, last]
-            props[key] = float(value) if np.isfinite(value) else None
-        features.append({"type": "Feature", "id": int(ids[k]),
-                         "geometry": {"type": "LineString", "coordinates": coords}, "properties": props})
-    _write_json({"type": "FeatureCollection", "features": features}, path)
-    return len(features)
+    count = 0
+    with open(path, "w", encoding="utf-8") as out:
+        out.write('{"type":"FeatureCollection","features":[')
+        for k in range(ids.size):
+            index = np.flatnonzero(valid[k])
+            if index.size == 0:
+                continue
+            coords = np.column_stack([lon[k, index], lat[k, index]]).tolist()
+            if len(coords) == 1:
+                coords.append(list(coords[0]))  # RFC 7946 LineString: two or more positions
+            last = int(index[-1])
+            props = {"id": int(ids[k]), "time": times[last], "active": bool(active_at_end[k])}
+            for key, name in (("u_east_m_s", "u"), ("v_north_m_s", "v"), ("mass_kg", "mass"),
+                              ("thickness_m", "thickness"), ("concentration", "concentration")):
+                value = final[name][k]
+                props[key] = float(value) if np.isfinite(value) else None
+            if count:
+                out.write(",")
+            out.write(encoder.encode({"type": "Feature", "id": int(ids[k]),
+                                      "geometry": {"type": "LineString", "coordinates": coords},
+                                      "properties": props}))
+            count += 1
+        out.write("]}\n")
+    return count
 
 
 def _polygons(points_list, offsets_list) -> list[Polygon]:
