@@ -34,6 +34,9 @@ WINDOW_BUDGET_BYTES = 256 * 2 ** 20
 
 #: fractions (canonical unit 1) may exceed [0, 1] by this much from packing round-off
 _FRACTION_SLACK = 1e-3
+#: ERA5's accumulation period (ECMWF, ERA5 documentation: hourly accumulations end at the
+#: record's validity time), s
+ERA5_ACCUMULATION_S = 3600.0
 
 
 class GriddedReader(Reader):
@@ -72,7 +75,19 @@ class GriddedReader(Reader):
         self.provenance = {name: src.describe(self.path) for name, src in sources.items()}
         for src in sources.values():
             if src.conversion.per_step:
-                self.provenance[src.standard_name] += f" over {self._accumulation_step():g} s"
+                try:
+                    period = self._accumulation_step()
+                except InputError:
+                    # a window of one record: the run lies outside the file (the coverage
+                    # check says so, naming the file's range), or the file has one step
+                    # (refused when a value is read)
+                    self.provenance[src.standard_name] += " over the file's time step"
+                else:
+                    self.provenance[src.standard_name] += f" over {period:g} s"
+                    if self.layout.startswith("era5") and self.time_axis is not None and self.time_axis.times.size > 1:
+                        spacing = float(np.diff(self.time_axis.times.astype("int64")).min())
+                        if spacing != period:
+                            self.provenance[src.standard_name] += f" (ERA5's period; records every {spacing:g} s)"
 
     # -- the Reader interface -------------------------------------------------------
     @property
@@ -202,8 +217,16 @@ class GriddedReader(Reader):
         return self._flag_masks[position]
 
     def _accumulation_step(self) -> float:
+        """Seconds over which an accumulated variable (J m-2) is summed.
+
+        ERA5 (both netCDF layouts) accumulates over the hour ending at each record's time,
+        whatever sampling the user downloaded: records every 3 h still hold 1-h sums, so
+        dividing by the file's spacing would give a third of the flux. Other products
+        accumulate over their own (uniform) step."""
         if self.time_axis is None:
             raise InputError(self.path, "accumulated variable without a time axis")
+        if self.layout.startswith("era5"):
+            return ERA5_ACCUMULATION_S
         return self.time_axis.step_seconds()
 
     def _read(self, var_name, position, extra_select, combine_dim) -> np.ndarray:

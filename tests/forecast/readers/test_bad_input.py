@@ -59,6 +59,27 @@ def test_forcing_not_covering_the_run_prints_both_ranges(tmp_path):
     assert "needs 1999-02-08T00:00:00Z .. 1999-02-12T00:00:00Z" in message
 
 
+@pytest.mark.parametrize("layout", ["era5", "plain"])
+def test_a_run_wholly_outside_the_forcing_is_told_so(tmp_path, layout):
+    """Stale forcing (a run that starts after the file ends) cuts the reader's window down
+    to one record: the error must be the coverage one, with both ranges, not the
+    accumulated flux's 'a single time step' (what a file with ssrd used to give)."""
+    if layout == "era5":
+        path = write_era5_cds(tmp_path / "old.nc", times=hourly(24))
+    else:
+        path = write_plain(tmp_path / "old.nc", {"uas": (None, "m s-1", {}), "vas": (None, "m s-1", {}),
+                                                 "rsds": ("surface_downwelling_shortwave_flux_in_air", "J m-2",
+                                                          {"a": 3.6e5})})
+    later = START + 30 * 24 * HOUR
+    reader = open_reader(path, "atmosphere", bbox=BOX, time_window=(later, later + 24 * HOUR))
+    env = Environment({"atmosphere": reader})
+    with pytest.raises(InputError) as info:
+        env.require(["eastward_wind"], later, later + 24 * HOUR)
+    message = str(info.value)
+    assert "forcing does not cover the run" in message and str(path) in message
+    assert "covers 1999-02-08T00:00:00Z .. 1999-02-09T00:00:00Z" in message
+
+
 def test_sampling_outside_the_time_range(tmp_path):
     reader = open_reader(write_era5_cds(tmp_path / "era5.nc"), "atmosphere", bbox=BOX)
     with pytest.raises(InputError, match="outside the forcing"):

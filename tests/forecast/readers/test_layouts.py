@@ -41,6 +41,34 @@ def test_era5_new_cds(tmp_path):
     assert "3600 s" in reader.provenance["surface_downwelling_shortwave_flux_in_air"]
 
 
+def test_era5_accumulations_are_hourly_whatever_the_sampling(tmp_path):
+    """ERA5 sums ssrd/strd over the hour ending at each record, so a download every 3 h
+    holds 1-h sums: the flux is J m-2 / 3600 s, not / 10800 s (FORMATS.md; a reader that
+    divided by the file's spacing gave a third of the flux, silently)."""
+    every_3h = START + np.arange(0, 25, 3) * HOUR
+    path = write_era5_cds(tmp_path / "era5_3h.nc", times=every_3h)
+    reader = open_reader(path, "atmosphere", bbox=BOX)
+    lon, lat = _points()
+    got = reader.get(["surface_downwelling_shortwave_flux_in_air"], START + 6 * HOUR, lon, lat)
+    # the file holds 3600 s x the field at each record: the field again, to float32 storage
+    np.testing.assert_allclose(got["surface_downwelling_shortwave_flux_in_air"],
+                               linear_field(lon, lat, 6.0, a=100.0, b=5.0, c=3.0, d=1.0), atol=1e-4)
+    note = reader.provenance["surface_downwelling_shortwave_flux_in_air"]
+    assert "over 3600 s (ERA5's period; records every 10800 s)" in note
+
+
+def test_era5_accumulations_need_no_uniform_axis(tmp_path):
+    """The period is ERA5's, not the spacing, so an uneven download still reads (a gap
+    longer than the rule of ``TimeAxis`` is refused on its own)."""
+    times = START + np.array([0, 1, 2, 4, 5, 6]) * HOUR
+    path = write_era5_cds(tmp_path / "era5_uneven.nc", times=times)
+    reader = open_reader(path, "atmosphere", bbox=BOX)
+    lon, lat = _points()
+    got = reader.get(["surface_downwelling_shortwave_flux_in_air"], START + 5 * HOUR, lon, lat)
+    np.testing.assert_allclose(got["surface_downwelling_shortwave_flux_in_air"],
+                               linear_field(lon, lat, 5.0, a=100.0, b=5.0, c=3.0, d=1.0), atol=1e-4)
+
+
 def test_era5_legacy_packed(tmp_path):
     path = write_era5_legacy(tmp_path / "legacy.nc")
     reader = open_reader(path, "atmosphere", bbox=BOX, variables=["eastward_wind", "air_temperature"])
