@@ -74,6 +74,26 @@ def check_monotonic(path: str, name: str, times: np.ndarray) -> None:
                          f"follows {format_time(times[k])}", variable=name)
 
 
+#: a gap between records longer than this many times the axis's median spacing is refused
+#: inside the run's window: more than two records missing in a row, where linear
+#: interpolation would stand in for forcing the file does not have
+GAP_FACTOR = 3.0
+
+
+def check_gaps(path: str, name: str, times: np.ndarray) -> None:
+    """Refuse a gap longer than GAP_FACTOR x the median spacing (``times`` increasing)."""
+    if times.size < 3:
+        return
+    steps = np.diff(times.astype("int64"))
+    usual = float(np.median(steps))
+    k = int(np.argmax(steps))
+    if steps[k] > GAP_FACTOR * usual:
+        raise InputError(path, f"the time axis has a gap of {steps[k] / 3600:g} h from {format_time(times[k])} "
+                         f"to {format_time(times[k + 1])} inside the run (its records are {usual / 3600:g} h "
+                         "apart elsewhere); the forcing would be interpolated across it: fill the gap or "
+                         "give a complete file", variable=name)
+
+
 @dataclass
 class TimeAxis:
     """Decoded, checked and cropped time axis.
@@ -103,6 +123,7 @@ class TimeAxis:
             last = min(int(np.searchsorted(times, end, side="left")), times.size - 1)
             first = min(first, last)
             indices = indices[first:last + 1]
+        check_gaps(path, name, times[indices])
         return cls(path, name, times[indices], indices, times[0], times[-1])
 
     @property

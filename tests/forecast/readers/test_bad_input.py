@@ -80,6 +80,27 @@ def test_a_run_wholly_outside_the_forcing_is_told_so(tmp_path, layout):
     assert "covers 1999-02-08T00:00:00Z .. 1999-02-09T00:00:00Z" in message
 
 
+def test_a_gap_in_the_forcing_inside_the_run_is_refused(tmp_path):
+    """12 hourly records missing: interpolating across them would invent half a day of wind."""
+    times = np.concatenate([hourly(6), START + np.arange(18, 25) * HOUR])
+    path = write_era5_cds(tmp_path / "gappy.nc", times=times, with_accum=False)
+    with pytest.raises(InputError) as info:
+        open_reader(path, "atmosphere", bbox=BOX, time_window=(START, START + 24 * HOUR))
+    message = str(info.value)
+    assert str(path) in message and "'valid_time'" in message
+    assert "gap of 12 h from 1999-02-08T06:00:00Z to 1999-02-08T18:00:00Z" in message and "1 h apart" in message
+
+
+def test_a_gap_outside_the_run_and_a_short_one_are_accepted(tmp_path):
+    times = np.concatenate([hourly(6), START + np.arange(18, 25) * HOUR])
+    path = write_era5_cds(tmp_path / "gappy.nc", times=times, with_accum=False)
+    # the run's window lies after the gap
+    open_reader(path, "atmosphere", bbox=BOX, time_window=(START + 19 * HOUR, START + 24 * HOUR))
+    # one record missing (a 2-h step among 1-h ones): within GAP_FACTOR, interpolated
+    times = START + np.array([0, 1, 2, 4, 5, 6]) * HOUR
+    open_reader(write_era5_cds(tmp_path / "one_missing.nc", times=times, with_accum=False), "atmosphere", bbox=BOX)
+
+
 def test_sampling_outside_the_time_range(tmp_path):
     reader = open_reader(write_era5_cds(tmp_path / "era5.nc"), "atmosphere", bbox=BOX)
     with pytest.raises(InputError, match="outside the forcing"):
