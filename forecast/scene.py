@@ -355,23 +355,26 @@ def _scene_error(exc: ValidationError, file: str | None) -> SceneError:
     return SceneError(key, f"{msg}{shown}", file)
 
 
-def _resolve(path: str | None, base_dir: Path) -> str | None:
+def _resolve(path: str | None, base_dir: Path, key: str = "", file: str | None = None) -> str | None:
     if path is None:
         return None
+    if not path.strip() or "\x00" in path:
+        # a NUL byte cannot be in a file name (Path.resolve would raise ValueError)
+        raise SceneError(key or None, f"not a usable file path: {path!r}", file)
     p = Path(path).expanduser()
     if not p.is_absolute():
         p = base_dir / p
     return str(p.resolve())
 
 
-def _resolve_paths(scene: Scene, base_dir: Path) -> Scene:
-    scene.ice.file = _resolve(scene.ice.file, base_dir)
-    scene.ice.thickness_file = _resolve(scene.ice.thickness_file, base_dir)
-    scene.forcing.atmosphere = _resolve(scene.forcing.atmosphere, base_dir)
-    scene.forcing.ocean = _resolve(scene.forcing.ocean, base_dir)
-    scene.forcing.tides = _resolve(scene.forcing.tides, base_dir)
+def _resolve_paths(scene: Scene, base_dir: Path, file: str | None = None) -> Scene:
+    scene.ice.file = _resolve(scene.ice.file, base_dir, "ice.file", file)
+    scene.ice.thickness_file = _resolve(scene.ice.thickness_file, base_dir, "ice.thickness_file", file)
+    scene.forcing.atmosphere = _resolve(scene.forcing.atmosphere, base_dir, "forcing.atmosphere", file)
+    scene.forcing.ocean = _resolve(scene.forcing.ocean, base_dir, "forcing.ocean", file)
+    scene.forcing.tides = _resolve(scene.forcing.tides, base_dir, "forcing.tides", file)
     if scene.domain.land not in ("gshhg", "none"):
-        scene.domain.land = _resolve(scene.domain.land, base_dir)
+        scene.domain.land = _resolve(scene.domain.land, base_dir, "domain.land", file)
     return scene
 
 
@@ -384,7 +387,7 @@ def scene_from_mapping(data: dict, base_dir: Path, file: str | None = None) -> S
         scene = Scene.model_validate(data)
     except ValidationError as exc:
         raise _scene_error(exc, file) from None
-    return _resolve_paths(scene, Path(base_dir))
+    return _resolve_paths(scene, Path(base_dir), file)
 
 
 def _parse_value(text: str) -> Any:

@@ -58,6 +58,8 @@ def confine(scene: Scene, data_dir: Path, ensemble=None) -> None:
     for key, value in named:
         if value is None or (key == "domain.land" and value in ("gshhg", "none")):
             continue
+        if "\x00" in str(value):   # Path.resolve raises ValueError on a NUL byte
+            raise SceneError(key, f"not a usable file path: {value!r}")
         if not Path(value).resolve().is_relative_to(root):
             raise PathEscape(key, value)
     for path in input_paths(scene):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-from croniter import croniter
+from croniter import CroniterBadDateError, croniter
 from fastapi import APIRouter, HTTPException, Response, status
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
@@ -15,6 +15,23 @@ from service.scheduler import scene_for
 from service.schemas import ScheduleCreate, ScheduleList, SchedulePublic
 
 router = APIRouter(prefix="/schedules", tags=["schedules"])
+
+
+def checked_cron(expression: str, now: dt.datetime) -> dt.datetime:
+    """The next fire time of a five-field cron expression (minute hour day month weekday,
+    UTC), or a 422 that says what is wrong: not five fields (croniter would read a sixth
+    as seconds, firing a run every scheduler tick, and a seventh as years), not a valid
+    expression, or one that never fires (such as 30 February)."""
+    fields = expression.split()
+    if len(fields) != 5:
+        raise HTTPException(422, detail=f"key 'cron': {expression!r} has {len(fields)} fields; give the five "
+                                        "fields minute hour day month weekday, e.g. '0 0 * * *'")
+    if not croniter.is_valid(expression):
+        raise HTTPException(422, detail=f"key 'cron': not a valid cron expression: {expression!r}")
+    try:
+        return croniter(expression, now).get_next(dt.datetime)
+    except CroniterBadDateError:
+        raise HTTPException(422, detail=f"key 'cron': {expression!r} never fires (no such date)") from None
 
 
 def public(schedule: Schedule) -> SchedulePublic:
@@ -31,12 +48,10 @@ def public(schedule: Schedule) -> SchedulePublic:
                         422: {"description": "Bad cron expression or scene; the detail names it."}})
 def create_schedule(body: ScheduleCreate, sf: SessionDep, settings: SettingsDep) -> SchedulePublic:
     """Create a schedule. Its scene is checked now (keys, paths, limits) for the next fire time."""
-    if not croniter.is_valid(body.cron):
-        raise HTTPException(422, detail=f"key 'cron': not a valid cron expression: {body.cron!r}")
     now = utcnow()
+    next_fire = checked_cron(body.cron, now)
     schedule = Schedule(name=body.name, cron=body.cron, scene=body.scene, start_rule=body.start_rule,
                         start_offset_hours=body.start_offset_hours, created=now)
-    next_fire = croniter(body.cron, now).get_next(dt.datetime)
     scene, ensemble = build_ensemble(scene_for(schedule, next_fire), settings.data_dir)
     check_limits(scene, settings)
     if ensemble is not None:

@@ -85,6 +85,7 @@ def test_unknown_scene_key_422(client):
 @pytest.mark.parametrize("body, named", [
     (scene(duration_hours=100000.0), "duration_hours"),
     (scene(ice={"spacing_m": 100.0}), "ICEDRIFT_MAX_PARTICLES"),
+    (scene(forcing={"atmosphere": "atmosphere\u0000.nc"}), "forcing.atmosphere"),   # NUL byte: was a 500
     ({"name": "x"}, "start"),
     ([1, 2, 3], "body"),
 ])
@@ -217,6 +218,12 @@ def test_schedule_rejections(client):
     base = {"name": "bad", "cron": "0 0 * * *", "scene": scene(name="bad")}
     answer = client.post("/v1/schedules", json={**base, "cron": "61 * * * *"})
     assert answer.status_code == 422 and "cron" in answer.json()["detail"]
+    # valid to croniter but never firing (30 February): was a 500
+    answer = client.post("/v1/schedules", json={**base, "cron": "0 0 30 2 *"})
+    assert answer.status_code == 422 and "never fires" in answer.json()["detail"]
+    # six fields: croniter reads the sixth as seconds, a run every scheduler tick
+    answer = client.post("/v1/schedules", json={**base, "cron": "* * * * * *"})
+    assert answer.status_code == 422 and "five fields" in answer.json()["detail"]
     answer = client.post("/v1/schedules", json={**base, "scene": scene(forcing={"atmosphere": "../outside.nc"})})
     assert answer.status_code == 403 and "forcing.atmosphere" in answer.json()["detail"]
     answer = client.post("/v1/schedules", json={**base, "scene": scene(ice={"spacing_m": 100.0})})
