@@ -114,6 +114,9 @@ def ingest(scene: Scene) -> Inputs:
         elif scene.physics.tilt == "ssh":
             raise SceneError("physics.tilt", 'tilt = "ssh" needs forcing.ocean with sea_surface_height_above_geoid')
         if scene.forcing.tides is not None:
+            if "ocean" in readers and readers["ocean"].tides_included:
+                raise InputError(scene.forcing.ocean, f"{readers['ocean'].tides_included}, so forcing.tides would "
+                                 "add them a second time: leave out forcing.tides, or give currents without tides")
             readers["tides"] = forcing_files.enter_context(open_reader(scene.forcing.tides, "tides", bbox))
         environment = Environment(readers)
         environment.require(atmosphere_required + (WATER if len(readers) > 1 else []), t0, t1)

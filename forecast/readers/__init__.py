@@ -19,7 +19,7 @@ from forecast.readers.geometry import GridGeometry, grid_geometry
 from forecast.readers.gridded import GriddedReader
 from forecast.readers.group import ReaderGroup, extract_netcdf_members
 from forecast.readers.ice import IceGrid, IceReader
-from forecast.readers.layouts import detect_layout, status_flag_name
+from forecast.readers.layouts import detect_layout, status_flag_name, tides_included
 from forecast.readers.names import ROLES, VARIABLES, variables_for_role
 from forecast.readers.tidal import DEFAULT_MIN_AMPLITUDE, TidalReader
 from forecast.readers.timeaxis import TimeAxis, find_time_name
@@ -128,4 +128,7 @@ def _reader_for(ds, path, role, bbox, time_window, variables, margin_deg, requir
                          variable=missing[0])
     flag_name = status_flag_name(ds) if layout == "osisaf" else None
     cls = IceReader if role == "ice" else GriddedReader
-    return cls(path, ds, role, layout, geometry, time_axis, sources, flag_name)
+    reader = cls(path, ds, role, layout, geometry, time_axis, sources, flag_name)
+    if role == "ocean":
+        reader.tides_included = tides_included(ds)
+    return reader

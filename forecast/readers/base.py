@@ -32,6 +32,9 @@ class Reader(ABC):
     path: str | None = None
     #: standard_name -> human description of where it came from (variable name, unit conversion)
     provenance: dict[str, str]
+    #: for ocean currents: why the file already holds the tidal currents (None: it does not
+    #: say so), so that a tides file is not added on top (``layouts.tides_included``)
+    tides_included: str | None = None
 
     def __init__(self):
         self.provenance = {}

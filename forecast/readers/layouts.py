@@ -37,6 +37,26 @@ def detect_layout(ds: xr.Dataset) -> str:
     return "plain"
 
 
+#: CMEMS's hourly merged surface currents, which include the tides (FORMATS.md)
+MERGED_CURRENTS_ID = "merged-uv"
+#: variables only the merged-currents product has: its tidal and total parts
+_MERGED_ONLY_NAMES = ("utide", "vtide", "utotal", "vtotal")
+
+
+def tides_included(ds: xr.Dataset) -> str | None:
+    """Why an ocean file already holds the tidal currents, or None: CMEMS's hourly merged
+    surface currents (``cmems_mod_glo_phy_anfc_merged-uv_PT1H-i``), recognised by that id
+    in a global attribute or by its tidal and total velocity variables."""
+    for key, value in ds.attrs.items():
+        if isinstance(value, str) and MERGED_CURRENTS_ID in value.lower():
+            return f"its {key} '{value}' names CMEMS's hourly merged surface currents, which include the tides"
+    found = [n for n in _MERGED_ONLY_NAMES if n in ds.variables]
+    if found:
+        return (f"it has {', '.join(found)}, the variables of CMEMS's hourly merged surface currents, which "
+                "include the tides")
+    return None
+
+
 def status_flag_name(ds: xr.Dataset) -> str | None:
     for name in ("status_flag", "flag", "quality_flag"):
         if name in ds.data_vars:

@@ -361,6 +361,23 @@ def test_forcing_gap_fails_cleanly(scene_dir, tmp_path):
     assert list(tmp_path.iterdir()) == [], "no product, stale or new, survives a failed run"
 
 
+def test_merged_currents_with_a_tides_file_are_refused(scene_dir, tmp_path):
+    """CMEMS's hourly merged surface currents include the tides (FORMATS.md): with a tides
+    file as well, the tidal currents would be counted twice."""
+    from .readers.product_files import write_cmems_currents
+
+    ocean = write_cmems_currents(tmp_path / "merged.nc", times=START + np.arange(0, 49) * np.timedelta64(3600, "s"))
+    with netCDF4.Dataset(ocean, "a") as nc:
+        nc.product_id = "cmems_mod_glo_phy_anfc_merged-uv_PT1H-i"
+    scene = fast_scene(scene_dir, f"forcing.ocean={ocean}")
+    out = tmp_path / "out"
+    with pytest.raises(InputError) as refused:
+        run_forecast(scene, out)
+    message = str(refused.value)
+    assert str(ocean) in message and "merged" in message and "forcing.tides" in message
+    assert not out.exists() or list(out.iterdir()) == []
+
+
 def test_missing_thickness_needs_a_default(scene_dir, tmp_path):
     with netCDF4.Dataset(scene_dir / "ice.nc") as src, netCDF4.Dataset(tmp_path / "conc.nc", "w") as dst:
         for name, dim in src.dimensions.items():

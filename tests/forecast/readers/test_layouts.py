@@ -1,6 +1,7 @@
 """Each product layout of FORMATS.md, written through netCDF4 and read back."""
 from __future__ import annotations
 
+import netCDF4
 import numpy as np
 import pytest
 from .product_files import (BOX, START, linear_field, osisaf_concentration_percent, osisaf_xy, write_cmems_currents,
@@ -443,3 +444,19 @@ def test_window_in_memory_gives_the_per_slice_values(tmp_path):
     ny, nx = window.geometry.shape
     assert window.window_bytes == 2 * 25 * ny * nx * 8 and sliced.window_bytes == 0
     assert window.bytes_read == sliced.bytes_read == 2 * 25 * ny * nx * 4
+
+
+def test_merged_currents_are_known_to_include_the_tides(tmp_path):
+    """By the product id in a global attribute, or by the merged product's own tidal and
+    total velocity variables; plain CMEMS currents are not flagged."""
+    plain = write_cmems_currents(tmp_path / "uv.nc")
+    assert open_reader(plain, "ocean", bbox=BOX).tides_included is None
+    by_id = write_cmems_currents(tmp_path / "merged_id.nc")
+    with netCDF4.Dataset(by_id, "a") as nc:
+        nc.product_id = "cmems_mod_glo_phy_anfc_merged-uv_PT1H-i"
+    assert "merged surface currents" in open_reader(by_id, "ocean", bbox=BOX).tides_included
+    by_names = write_cmems_currents(tmp_path / "merged_vars.nc")
+    with netCDF4.Dataset(by_names, "a") as nc:
+        dims = nc["uo"].dimensions
+        nc.createVariable("utide", "f4", dims)[:] = 0.0
+    assert "utide" in open_reader(by_names, "ocean", bbox=BOX).tides_included
