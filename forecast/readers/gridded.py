@@ -164,9 +164,18 @@ class GriddedReader(Reader):
         key = (name, position)
         if key not in self._slices:
             raw = self.raw_slice(name, position)
-            if not np.isfinite(raw).any():
-                when = "" if self.time_axis is None else f" at {format_time(self.time_axis.times[position])}"
+            valid = np.isfinite(raw)
+            when = "" if self.time_axis is None else f" at {format_time(self.time_axis.times[position])}"
+            if not valid.any():
                 raise InputError(self.path, f"no valid values inside the box{when}",
+                                 variable=self.sources[name].var_name)
+            if self.role == "atmosphere" and not valid.all():
+                # an atmosphere product has no land mask: a missing value over the box is
+                # missing data, and filling it from a neighbour would invent the forcing
+                # (currents and ice are missing on land, and filled there)
+                k = np.flatnonzero(~valid.ravel())[0]
+                raise InputError(self.path, f"{int((~valid).sum())} missing values in the box{when}, the first at "
+                                 f"{self.geometry.lon2d.ravel()[k]:.3f}E {self.geometry.lat2d.ravel()[k]:.3f}N",
                                  variable=self.sources[name].var_name)
             self._slices[key] = self.geometry.fill_invalid(raw)
         return self._slices[key]

@@ -101,6 +101,22 @@ def test_a_gap_outside_the_run_and_a_short_one_are_accepted(tmp_path):
     open_reader(write_era5_cds(tmp_path / "one_missing.nc", times=times, with_accum=False), "atmosphere", bbox=BOX)
 
 
+def test_missing_atmosphere_values_are_refused_not_filled(tmp_path):
+    """A NaN wind over the box is missing data (CONTRACT: NaN where the ice is is an error):
+    filling it from a neighbour, as currents are filled on land, would invent the forcing."""
+    path = write_era5_cds(tmp_path / "holed.nc", with_accum=False)
+    with netCDF4.Dataset(path, "a") as nc:
+        nc["u10"][5, 8, 8] = np.nan                     # 1999-02-08T05Z, 121.0E 40.0N
+    reader = open_reader(path, "atmosphere", bbox=BOX)
+    lon, lat = np.array([121.3]), np.array([40.2])
+    reader.get(["eastward_wind"], START + 2 * HOUR, lon, lat)   # the records before are whole
+    with pytest.raises(InputError) as info:
+        reader.get(["eastward_wind"], START + 4 * HOUR + HOUR // 2, lon, lat)
+    message = str(info.value)
+    assert str(path) in message and "'u10'" in message
+    assert "1 missing values in the box at 1999-02-08T05:00:00Z, the first at 121.000E 40.000N" in message
+
+
 def test_sampling_outside_the_time_range(tmp_path):
     reader = open_reader(write_era5_cds(tmp_path / "era5.nc"), "atmosphere", bbox=BOX)
     with pytest.raises(InputError, match="outside the forcing"):
