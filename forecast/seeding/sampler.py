@@ -60,6 +60,22 @@ class _GridSampler:
         result = grid[j, i]
         return np.where(out_x | out_y, np.nan, result)
 
+    def covers(self, lon, lat) -> np.ndarray:
+        """Whether each point lies on the grid: inside its outer cell edges (a separable
+        grid), or within 1.5 grid steps of a node (a curvilinear one)."""
+        lon = np.asarray(lon, np.float64)
+        lat = np.asarray(lat, np.float64)
+        if not self.separable:
+            if not hasattr(self, "_tree"):
+                self._tree = cKDTree(self.node_xy)
+                self._max_step = 1.5 * _grid_step_m(self.lon2d, self.lat2d, self.projection)
+            px, py = self.projection.forward(lon.ravel(), lat.ravel())
+            dist, _ = self._tree.query(np.column_stack([px, py]))
+            return (dist <= self._max_step).reshape(lon.shape)
+        _, out_x = _nearest_index(self.lon1d, lon)
+        _, out_y = _nearest_index(self.lat1d, lat)
+        return ~(out_x | out_y)
+
     def sample(self, values, lon, lat):
         lon = np.asarray(lon, np.float64)
         lat = np.asarray(lat, np.float64)

@@ -61,6 +61,14 @@ def seed_particles(lon2d, lat2d, concentration, thickness, bbox, spacing_m: floa
     if not candidate.any():
         raise SceneError("domain.bbox", f"the box {list(bbox)} is all land at the particle spacing")
 
+    uncovered = candidate & ~sampler.covers(lon, lat)
+    if uncovered.any():
+        # the ice product ends inside the box (a regional grid, or the edge of a polar one):
+        # what lies beyond it cannot be told from open water, and is seeded as ice-free
+        warnings.append(f"{100 * uncovered.sum() / candidate.sum():.1f} % of the box's water ({int(uncovered.sum())} "
+                        f"of {int(candidate.sum())} lattice nodes) lies outside the ice grid of {source} "
+                        f"(lon {np.nanmin(sampler.lon2d):.3f}..{np.nanmax(sampler.lon2d):.3f}, lat "
+                        f"{np.nanmin(lat2d):.3f}..{np.nanmax(lat2d):.3f}) and is taken as ice-free")
     grid_volume = _grid_integral(lon2d, lat2d, sampler.lon2d, concentration, thickness, default_thickness_m,
                                  (lon_min, lat_min, lon_max, lat_max), min_concentration, land, projection, source)
     centre_c = sampler.sample(concentration, lon, lat)
