@@ -20,7 +20,7 @@ from service import logs
 from service.db import init_db, make_engine
 from service.deps import require_token
 from service.metrics import Metrics
-from service.middleware import RequestLog, RequestSizeLimit
+from service.middleware import BearerGate, RequestLog, RequestSizeLimit
 from service.queue import WorkerPool
 from service.routers import forecasts, health, pages, schedules
 from service.scenes import PathEscape, public_message
@@ -75,8 +75,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(pages.router)
     _add_error_handlers(app, settings)
-    app.add_middleware(RequestLog, metrics=app.state.metrics)
+    # outermost last: the request log sees every answer; the bearer gate answers 401 before
+    # the size limit reads a body, and before routing
     app.add_middleware(RequestSizeLimit, max_bytes=settings.max_request_bytes)
+    app.add_middleware(BearerGate, token=None if settings.api_token is None else settings.api_token.get_secret_value())
+    app.add_middleware(RequestLog, metrics=app.state.metrics)
 
     def openapi():
         if app.openapi_schema is None:

@@ -1,6 +1,7 @@
 """ASGI middleware: the request size limit (413) and the request log and latency metric."""
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 import re
@@ -15,6 +16,39 @@ async def _send_json(send, status: int, detail: str) -> None:
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
     await send({"type": "http.response.body", "body": body})
+
+
+class BearerGate:
+    """401 for every ``/v1`` request without ``Authorization: Bearer <token>`` (when a token
+    is set), before routing and before the body is read: a request that is not allowed in
+    learns nothing about its body (422), its size (413) or the routes (404). The routers'
+    ``require_token`` dependency stays, for the API description."""
+
+    def __init__(self, app, token: str | None):
+        self.app = app
+        self.expected = None if token is None else token.encode()
+
+    async def __call__(self, scope, receive, send):
+        if self.expected is None or scope["type"] != "http" or not (
+                scope["path"] == "/v1" or scope["path"].startswith("/v1/")):
+            return await self.app(scope, receive, send)
+        given = b""
+        for name, value in scope.get("headers", []):
+            if name == b"authorization":
+                given = value
+                break
+        scheme, _, credentials = given.partition(b" ")
+        # compare_digest runs on every request, so the time taken does not tell the scheme
+        allowed = hmac.compare_digest(credentials.strip(), self.expected)
+        if scheme.lower() != b"bearer" or not allowed:
+            body = json.dumps({"detail": "missing or wrong bearer token (Authorization: Bearer <token>)"}).encode()
+            await send({"type": "http.response.start", "status": 401,
+                        "headers": [(b"content-type", b"application/json"),
+                                    (b"content-length", str(len(body)).encode()),
+                                    (b"www-authenticate", b"Bearer")]})
+            await send({"type": "http.response.body", "body": body})
+            return
+        return await self.app(scope, receive, send)
 
 
 class RequestSizeLimit:

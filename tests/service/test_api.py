@@ -63,6 +63,15 @@ def test_no_token_401(server, headers):
         answer = httpx.request(method, f"{server.url}{path}", headers=headers, json=scene())
         assert answer.status_code == 401, (method, path, answer.text)
         assert "bearer token" in answer.json()["detail"]
+    # before the body is parsed or measured, and before routing: a caller without the token
+    # learns nothing from a 422, 413 or 404
+    for method, path, kwargs in (("POST", "/v1/forecasts", {"content": b"{not json"}),
+                                 ("POST", "/v1/forecasts", {"content": b"x" * (8 * 2 ** 20)}),
+                                 ("GET", "/v1/no-such-route", {})):
+        answer = httpx.request(method, f"{server.url}{path}", headers={**headers, "Content-Type": "application/json"},
+                               **kwargs)
+        assert answer.status_code == 401, (method, path, answer.status_code)
+        assert answer.headers["www-authenticate"] == "Bearer"
 
 
 @pytest.mark.parametrize("where, value", [
