@@ -47,6 +47,13 @@ class Claim:
     scene: dict
 
 
+def known(sf: sessionmaker, digest: str) -> bool:
+    """Whether a forecast with this deduplication digest is on record (``submit`` would
+    return it rather than queue a new one)."""
+    with sf() as s:
+        return s.scalars(select(Job.id).where(Job.dedup_key == digest)).first() is not None
+
+
 def submit(sf: sessionmaker, scene: dict, digest: str, scene_name: str,
            schedule: str | None = None, session=None) -> tuple[Job, bool]:
     """Queue ``scene`` unless an identical one is queued, running or succeeded.

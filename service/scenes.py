@@ -175,6 +175,18 @@ def accept(mapping: dict, settings) -> tuple[Scene, dict, str]:
     return scene, canonical, ensemble_digest(scene, ensemble)
 
 
+def check_inputs(scene: Scene) -> None:
+    """Open the scene's inputs as a run's ingest stage does, then close them. This covers
+    the ice grid, the readers with their required variables, the forcing's coverage of the
+    run's time window, and the coastline. Bad input is then a 422 at submission, not a
+    forecast that fails after the client has started polling. It raises the ingest's
+    UserError. The cost is the ingest's: 0.6 s for either sample scene."""
+    from forecast.pipeline import ingest
+
+    inputs = ingest(scene)
+    inputs.environment.close()
+
+
 def public_message(message: str, data_dir: Path) -> str:
     """An error message with the server's data folder shown as a relative path."""
     root = str(Path(data_dir).resolve())

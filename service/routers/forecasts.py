@@ -18,7 +18,7 @@ from forecast.scene import Scene
 from service import jobs, members
 from service.db import Job
 from service.deps import PoolDep, SessionDep, SettingsDep
-from service.scenes import ENSEMBLE, accept, is_ensemble
+from service.scenes import ENSEMBLE, accept, check_inputs, is_ensemble
 from service.schemas import (EnsembleProgress, ForecastCreated, ForecastList, ForecastPublic, ForecastStatus,
                              MemberPublic)
 
@@ -89,14 +89,20 @@ def _job(sf, forecast_id: str) -> Job:
              responses={200: {"model": ForecastCreated, "description": "An identical forecast exists already."},
                         403: {"description": "An input path leaves the data directory."},
                         413: {"description": "The request is too large."},
-                        422: {"description": "The scene is invalid or over a size limit; the detail names it."}},
+                        422: {"description": "The scene is invalid, over a size limit, or its inputs cannot run "
+                                              "it (a missing variable, forcing that does not cover the run); "
+                                              "the detail names it."}},
              openapi_extra={"requestBody": {"required": True, "content": {"application/json": {
                  "schema": {"$ref": "#/components/schemas/Scene"}}}}})
 def submit_forecast(scene: Annotated[dict[str, Any], Body(description="A scene, as in the scene file.")],
                     settings: SettingsDep, sf: SessionDep, pool: PoolDep) -> Response:
-    """Queue a forecast. An identical scene (same canonical JSON and input digests)
-    answers 200 with the existing forecast instead."""
-    _, canonical, digest = accept(scene, settings)
+    """Queue a forecast. Its inputs are opened first, as the run's ingest does, so bad
+    input is a 422 now rather than a failed forecast later. An identical scene (same
+    canonical JSON and input digests) answers 200 with the existing forecast instead."""
+    parsed, canonical, digest = accept(scene, settings)
+    if not jobs.known(sf, digest):
+        # a scene already queued, running or done was checked when it first came
+        check_inputs(parsed)
     job, created = jobs.submit(sf, canonical, digest, canonical["name"])
     log.info("forecast %s", "queued" if created else "already known",
              extra={"forecast_id": job.id, "status": job.status, "event": "submit"})

@@ -104,6 +104,17 @@ def test_bad_scene_422_names_problem(client, body, named):
     assert named in answer.json()["detail"]
 
 
+def test_inputs_that_cannot_run_the_scene_are_refused_at_submission(client):
+    """The forcing covers the sample's 96 h, not 200: a 422 naming the file and both ranges,
+    not a 202 and a forecast that fails once the client polls; nothing is queued."""
+    before = client.get("/v1/forecasts").json()["count"]
+    answer = client.post("/v1/forecasts", json=scene(name="too-long", duration_hours=200.0))
+    assert answer.status_code == 422, answer.text
+    detail = answer.json()["detail"]
+    assert "does not cover the run" in detail and "atmosphere.nc" in detail
+    assert client.get("/v1/forecasts").json()["count"] == before
+
+
 def test_malformed_json_and_missing_file(client):
     answer = client.post("/v1/forecasts", content=b"{not json", headers={"Content-Type": "application/json"})
     assert answer.status_code == 422
