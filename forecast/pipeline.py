@@ -65,6 +65,15 @@ class Inputs:
     provenance: dict[str, str] = field(default_factory=dict)  # the ice; the environment records the forcing
 
 
+def _check_mapped(reader, mapping: dict[str, str], asked, key: str, path: str) -> None:
+    """Each variable the scene's ``key`` table names for a standard name this reader was
+    asked for must be in the file: a misspelt name is an error, not a variable left out."""
+    for standard_name, var_name in mapping.items():
+        if standard_name in asked and standard_name not in reader.variables:
+            raise InputError(path, f"{key} gives '{var_name}' for {standard_name}, and the file has no "
+                             f"variable of that name", variable=var_name)
+
+
 def ingest(scene: Scene) -> Inputs:
     """Open and check every input of ``scene``."""
     from forecast import coast
@@ -76,14 +85,17 @@ def ingest(scene: Scene) -> Inputs:
     t0, t1 = _datetime64(scene.start), _datetime64(scene.end)
     projection = LocalProjection.for_bbox(bbox)
     with ExitStack() as ice_files:               # read at once: closed when the grid is read
+        ice_map = scene.ice.variables or None
         ice_reader = ice_files.enter_context(
-            open_reader(scene.ice.file, "ice", bbox, (t0, t0), required=["sea_ice_area_fraction"]))
+            open_reader(scene.ice.file, "ice", bbox, (t0, t0), required=["sea_ice_area_fraction"], mapping=ice_map))
+        _check_mapped(ice_reader, scene.ice.variables, ("sea_ice_area_fraction", "sea_ice_thickness"),
+                      "ice.variables", scene.ice.file)
         grid = ice_reader.grid(t0)
         thickness_source = f"{scene.ice.file}"
         if scene.ice.thickness_file is not None:
             thick_reader = ice_files.enter_context(
                 open_reader(scene.ice.thickness_file, "ice", bbox, (t0, t0),
-                            variables=["sea_ice_thickness"], required=["sea_ice_thickness"]))
+                            variables=["sea_ice_thickness"], required=["sea_ice_thickness"], mapping=ice_map))
             sampled = thick_reader.get(["sea_ice_thickness"], t0, grid.lon2d, grid.lat2d)["sea_ice_thickness"]
             grid.thickness = np.asarray(sampled, float)
             thickness_source = f"{scene.ice.thickness_file}"
@@ -100,17 +112,23 @@ def ingest(scene: Scene) -> Inputs:
     if scene.physics.thermodynamics:
         atmosphere_required.append("air_temperature")
     with ExitStack() as forcing_files:           # closed here only if ingest fails
+        forcing_map = scene.forcing.variables or None
+        atmosphere_asked = atmosphere_required + (THERMO_OPTIONAL if scene.physics.thermodynamics else [])
         atmosphere = forcing_files.enter_context(open_reader(
             scene.forcing.atmosphere, "atmosphere", bbox, (t0, t1),
-            variables=atmosphere_required + (THERMO_OPTIONAL if scene.physics.thermodynamics else []),
-            required=atmosphere_required))
+            variables=atmosphere_asked, required=atmosphere_required, mapping=forcing_map))
+        _check_mapped(atmosphere, scene.forcing.variables, atmosphere_asked, "forcing.variables",
+                      scene.forcing.atmosphere)
         if scene.physics.thermodynamics:
             thermo_vars = tuple(v for v in THERMO_OPTIONAL if v in atmosphere.variables)
         readers = {"atmosphere": atmosphere}
         if scene.forcing.ocean is not None:
             ocean_required = WATER + ([SSH] if scene.physics.tilt == "ssh" else [])
             readers["ocean"] = forcing_files.enter_context(
-                open_reader(scene.forcing.ocean, "ocean", bbox, (t0, t1), required=ocean_required))
+                open_reader(scene.forcing.ocean, "ocean", bbox, (t0, t1), required=ocean_required,
+                            mapping=forcing_map))
+            _check_mapped(readers["ocean"], scene.forcing.variables, ocean_required, "forcing.variables",
+                          scene.forcing.ocean)
         elif scene.physics.tilt == "ssh":
             raise SceneError("physics.tilt", 'tilt = "ssh" needs forcing.ocean with sea_surface_height_above_geoid')
         if scene.forcing.tides is not None:

@@ -57,6 +57,22 @@ class Domain(_Section):
         return bbox
 
 
+def _variable_mapping(value: dict[str, str], roles: tuple[str, ...]) -> dict[str, str]:
+    """A {standard name: variable name} table for files whose variables carry neither a
+    standard_name nor a known product name: each standard name must be one the readers of
+    ``roles`` look for, each variable name a non-empty name."""
+    from forecast.readers.names import variables_for_role
+
+    known = sorted({name for role in roles for name in variables_for_role(role)})
+    for standard_name, var_name in value.items():
+        if standard_name not in known:
+            raise ValueError(f"'{standard_name}' is not a variable these files are read for; expected one of "
+                             f"{', '.join(known)}")
+        if not var_name.strip() or len(var_name) > 256:
+            raise ValueError(f"the variable name for '{standard_name}' must be a name, got {var_name!r}")
+    return value
+
+
 class Ice(_Section):
     file: str = Field(description="Initial ice grid (NetCDF): concentration, and thickness if it holds one. Required.")
     thickness_file: str | None = Field(
@@ -70,6 +86,15 @@ class Ice(_Section):
         None, gt=0.0005, le=1.0, description="Particle spacing in degrees of latitude (alternative to spacing_m).")
     min_concentration: float = Field(
         0.15, ge=0.0, le=1.0, description="Grid cells below this concentration get no particles, 1.")
+    variables: dict[str, str] = Field(
+        default_factory=dict,
+        description="Standard name -> variable name in the ice files, for variables with neither a "
+                    "standard_name nor a known product name, e.g. {sea_ice_area_fraction = \"conc\"}.")
+
+    @field_validator("variables")
+    @classmethod
+    def _ice_variables(cls, value):
+        return _variable_mapping(value, ("ice",))
 
     @model_validator(mode="after")
     def _one_spacing(self):
@@ -91,6 +116,16 @@ class Forcing(_Section):
     ocean: str | None = Field(None, description="Optional surface-current NetCDF (time-dependent).")
     tides: str | None = Field(None, description="Optional tidal-current harmonic constants (NetCDF); "
                                                 "added to ocean when both are given.")
+    variables: dict[str, str] = Field(
+        default_factory=dict,
+        description="Standard name -> variable name in the atmosphere and ocean files, for variables with "
+                    "neither a standard_name nor a known product name, e.g. "
+                    "{eastward_sea_water_velocity = \"u_surface\", northward_sea_water_velocity = \"v_surface\"}.")
+
+    @field_validator("variables")
+    @classmethod
+    def _forcing_variables(cls, value):
+        return _variable_mapping(value, ("atmosphere", "ocean"))
 
 
 class Physics(_Section):

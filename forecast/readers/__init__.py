@@ -123,6 +123,10 @@ def _reader_for(ds, path, role, bbox, time_window, variables, margin_deg, requir
     missing = [n for n in (required or []) if n not in sources]
     if missing:
         spec = VARIABLES[missing[0]]
+        if mapping and missing[0] in mapping:
+            raise InputError(path, f"the scene's variable table gives '{mapping[missing[0]]}' for {missing[0]}, and "
+                             f"the file has no variable of that name; found: {describe_found(ds)}",
+                             variable=mapping[missing[0]])
         raise InputError(path, f"missing required variable {missing[0]} (standard_name {spec.standard_name} "
                          f"or names {', '.join(spec.product_names)}); found: {describe_found(ds)}",
                          variable=missing[0])

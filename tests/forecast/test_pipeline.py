@@ -378,6 +378,32 @@ def test_merged_currents_with_a_tides_file_are_refused(scene_dir, tmp_path):
     assert not out.exists() or list(out.iterdir()) == []
 
 
+def test_a_variable_mapping_reads_files_without_standard_names(scene_dir, tmp_path):
+    """FORMATS.md: runs stop on 'missing variables' when a file has neither standard names
+    nor known names, and the fix users ask for is a mapping; forcing.variables is one."""
+    import shutil
+
+    folder = tmp_path / "inputs"
+    shutil.copytree(scene_dir, folder)
+    with netCDF4.Dataset(folder / "atmosphere.nc", "a") as nc:
+        for old, new in (("u10", "wind_u"), ("v10", "wind_v"), ("t2m", "air_t")):
+            nc.renameVariable(old, new)
+            nc[new].delncattr("standard_name")
+    base = folder / "scene.toml"
+    with pytest.raises(InputError, match="missing required variable eastward_wind"):
+        run_forecast(load_scene(base, FAST), tmp_path / "refused")
+    mapped = FAST + ["forcing.variables.eastward_wind=wind_u", "forcing.variables.northward_wind=wind_v",
+                     "forcing.variables.air_temperature=air_t"]
+    result = run_forecast(load_scene(base, mapped), tmp_path / "mapped")
+    run = json.loads((tmp_path / "mapped" / "run.json").read_text())
+    assert "wind_u" in json.dumps(run["provenance"]) and result.summary["particles"] > 0
+    # a misspelt name is an error naming it, and an unknown standard name a scene error
+    with pytest.raises(InputError, match="table gives 'wind_uu' for eastward_wind, and the file has no variable"):
+        run_forecast(load_scene(base, mapped + ["forcing.variables.eastward_wind=wind_uu"]), tmp_path / "typo")
+    with pytest.raises(SceneError, match="'eastward_breeze' is not a variable"):
+        load_scene(base, FAST + ["forcing.variables.eastward_breeze=wind_u"])
+
+
 def test_missing_thickness_needs_a_default(scene_dir, tmp_path):
     with netCDF4.Dataset(scene_dir / "ice.nc") as src, netCDF4.Dataset(tmp_path / "conc.nc", "w") as dst:
         for name, dim in src.dimensions.items():
