@@ -41,18 +41,24 @@ class _GridSampler:
             values = values[:, ::-1]
         return values
 
+    def _nearest_node(self, lon, lat):
+        """(whether within 1.5 grid steps, index) of each point's nearest node of a
+        curvilinear grid, flattened (the k-d tree is built on first use)."""
+        if not hasattr(self, "_tree"):
+            self._tree = cKDTree(self.node_xy)
+            self._max_step = 1.5 * _grid_step_m(self.lon2d, self.lat2d, self.projection)
+        px, py = self.projection.forward(lon.ravel(), lat.ravel())
+        dist, k = self._tree.query(np.column_stack([px, py]))
+        return dist <= self._max_step, k
+
     def nearest(self, values, lon, lat):
         """Value of the grid cell holding each point (piecewise constant, conservative:
         integrating it over a region gives the cell sum), NaN outside the grid."""
         lon = np.asarray(lon, np.float64)
         lat = np.asarray(lat, np.float64)
         if not self.separable:
-            if not hasattr(self, "_tree"):
-                self._tree = cKDTree(self.node_xy)
-                self._max_step = 1.5 * _grid_step_m(self.lon2d, self.lat2d, self.projection)
-            px, py = self.projection.forward(lon.ravel(), lat.ravel())
-            dist, k = self._tree.query(np.column_stack([px, py]))
-            result = np.where(dist <= self._max_step, values.ravel()[np.minimum(k, values.size - 1)], np.nan)
+            near, k = self._nearest_node(lon, lat)
+            result = np.where(near, values.ravel()[np.minimum(k, values.size - 1)], np.nan)
             return result.reshape(lon.shape)
         grid = self._orient(values)
         i, out_x = _nearest_index(self.lon1d, lon)
@@ -66,12 +72,7 @@ class _GridSampler:
         lon = np.asarray(lon, np.float64)
         lat = np.asarray(lat, np.float64)
         if not self.separable:
-            if not hasattr(self, "_tree"):
-                self._tree = cKDTree(self.node_xy)
-                self._max_step = 1.5 * _grid_step_m(self.lon2d, self.lat2d, self.projection)
-            px, py = self.projection.forward(lon.ravel(), lat.ravel())
-            dist, _ = self._tree.query(np.column_stack([px, py]))
-            return (dist <= self._max_step).reshape(lon.shape)
+            return self._nearest_node(lon, lat)[0].reshape(lon.shape)
         _, out_x = _nearest_index(self.lon1d, lon)
         _, out_y = _nearest_index(self.lat1d, lat)
         return ~(out_x | out_y)

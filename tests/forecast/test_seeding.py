@@ -271,13 +271,16 @@ def test_box_given_in_0_360_longitudes():
     assert ra.seeded_volume_m3 == pytest.approx(0.8 * 0.3 * _box_area_m2(west), rel=0.01)
 
 
-def test_an_ice_grid_that_ends_inside_the_box_is_said_to(open_sea):
+@pytest.mark.parametrize("curvilinear", [False, True])
+def test_an_ice_grid_that_ends_inside_the_box_is_said_to(open_sea, curvilinear):
     """No data is taken as no ice, but the run says how much of the box's water the ice
     grid leaves out (an OSI SAF northern grid ends near 37.4 N, south of parts of Bohai)."""
     projection, land = open_sea
     lon2d, lat2d = _grid(OPEN_SEA)
     south_half = lat2d[:, 0] < 38.7
     lon2d, lat2d = lon2d[~south_half], lat2d[~south_half]      # the grid starts at 38.7 N
+    if curvilinear:   # a 1e-6-degree shear per row: no longer separable, so the k-d tree path
+        lon2d = lon2d + 1e-6 * np.arange(lon2d.shape[0])[:, None]
     ones = np.ones(lon2d.shape)
     _, report = seed_particles(lon2d, lat2d, 0.8 * ones, 0.3 * ones, OPEN_SEA, 4000.0, 0.15, land, projection,
                                source="north.nc")
@@ -285,8 +288,10 @@ def test_an_ice_grid_that_ends_inside_the_box_is_said_to(open_sea):
     assert len(said) == 1 and "north.nc" in said[0] and "taken as ice-free" in said[0]
     share = float(said[0].split(" %")[0])
     # the first kept row is centred at 38.725 N, so the grid's outer edge is at 38.7 N: half of
-    # the box's 0.8 degrees; one 4-km lattice row is 4.5 % of the box's 89 km height
-    assert share == pytest.approx(100 * (38.7 - 38.3) / 0.8, abs=4.5)
+    # the box's 0.8 degrees (a curvilinear grid reaches 1.5 steps past its last nodes, 38.65 N:
+    # 44 %); one 4-km lattice row is 4.5 % of the box's 89 km height
+    expected = (38.65 if curvilinear else 38.7) - 38.3
+    assert share == pytest.approx(100 * expected / 0.8, abs=4.5)
     lon2d, lat2d = _grid(OPEN_SEA)
     ones = np.ones(lon2d.shape)
     _, whole = seed_particles(lon2d, lat2d, 0.8 * ones, 0.3 * ones, OPEN_SEA, 4000.0, 0.15, land, projection)
