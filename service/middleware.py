@@ -1,4 +1,5 @@
-"""ASGI middleware: the request size limit (413) and the request log and latency metric."""
+"""ASGI middleware: the bearer-token gate (401), the request size limit (413), and the
+request log and latency metric."""
 from __future__ import annotations
 
 import hmac

@@ -174,7 +174,7 @@ class GriddedReader(Reader):
                 # missing data, and filling it from a neighbour would invent the forcing
                 # (currents and ice are missing on land, and filled there)
                 k = np.flatnonzero(~valid.ravel())[0]
-                raise InputError(self.path, f"{int((~valid).sum())} missing values in the box{when}, the first at "
+                raise InputError(self.path, f"{int((~valid).sum())} missing values in the box (with its margin){when}, the first at "
                                  f"{self.geometry.lon2d.ravel()[k]:.3f}E {self.geometry.lat2d.ravel()[k]:.3f}N",
                                  variable=self.sources[name].var_name)
             self._slices[key] = self.geometry.fill_invalid(raw)

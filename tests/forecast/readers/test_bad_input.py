@@ -114,7 +114,7 @@ def test_missing_atmosphere_values_are_refused_not_filled(tmp_path):
         reader.get(["eastward_wind"], START + 4 * HOUR + HOUR // 2, lon, lat)
     message = str(info.value)
     assert str(path) in message and "'u10'" in message
-    assert "1 missing values in the box at 1999-02-08T05:00:00Z, the first at 121.000E 40.000N" in message
+    assert "1 missing values in the box (with its margin) at 1999-02-08T05:00:00Z, the first at 121.000E 40.000N" in message
 
 
 def test_sampling_outside_the_time_range(tmp_path):
