@@ -88,7 +88,9 @@ def ingest(scene: Scene) -> Inputs:
         ice_map = scene.ice.variables or None
         ice_reader = ice_files.enter_context(
             open_reader(scene.ice.file, "ice", bbox, (t0, t0), required=["sea_ice_area_fraction"], mapping=ice_map))
-        _check_mapped(ice_reader, scene.ice.variables, ("sea_ice_area_fraction", "sea_ice_thickness"),
+        # the thickness is looked for in the ice file only when no thickness file is given
+        _check_mapped(ice_reader, scene.ice.variables,
+                      ("sea_ice_area_fraction",) + (("sea_ice_thickness",) if scene.ice.thickness_file is None else ()),
                       "ice.variables", scene.ice.file)
         grid = ice_reader.grid(t0)
         thickness_source = f"{scene.ice.file}"
