@@ -63,6 +63,7 @@ class Inputs:
     open_boundary: tuple[float, float, float, float]
     thermo_variables: tuple[str, ...]
     provenance: dict[str, str] = field(default_factory=dict)  # the ice; the environment records the forcing
+    warnings: list[str] = field(default_factory=list)          # what ingest noticed, for run.json and the CLI
 
 
 def _check_mapped(reader, mapping: dict[str, str], asked, key: str, path: str) -> None:
@@ -93,6 +94,12 @@ def ingest(scene: Scene) -> Inputs:
                       ("sea_ice_area_fraction",) + (("sea_ice_thickness",) if scene.ice.thickness_file is None else ()),
                       "ice.variables", scene.ice.file)
         grid = ice_reader.grid(t0)
+        ingest_warnings = []
+        if getattr(ice_reader, "layout", None) == "osisaf" and getattr(ice_reader, "flag_name", None) is None:
+            # FORMATS.md: land spill-over is severe in Liaodong Bay; only the flag marks it
+            ingest_warnings.append(f"{scene.ice.file} is OSI SAF concentration without its status_flag: coastal "
+                                   "cells with passive-microwave land spill-over cannot be masked and may "
+                                   "seed ice that is not there; give the file with status_flag")
         thickness_source = f"{scene.ice.file}"
         if scene.ice.thickness_file is not None:
             thick_reader = ice_files.enter_context(
@@ -145,7 +152,7 @@ def ingest(scene: Scene) -> Inputs:
         forcing_files.pop_all()                  # kept open: the environment reads them as the run goes
     provenance = {"sea_ice_area_fraction": grid.source, "sea_ice_thickness": thickness_source}
     return Inputs(projection, environment, grid, thickness_source, land, water, projection.box_extent(bbox, 50),
-                  thermo_vars, provenance)
+                  thermo_vars, provenance, ingest_warnings)
 
 
 def seed(scene: Scene, inputs: Inputs):
@@ -159,7 +166,7 @@ def seed(scene: Scene, inputs: Inputs):
                           spacing_m, scene.ice.min_concentration, inputs.land, inputs.projection,
                           ice_density=scene.physics.ice_density, default_thickness_m=scene.ice.default_thickness_m,
                           u_east=grid.u_ice, v_north=grid.v_ice, source=str(scene.ice.file),
-                          spacing_deg=scene.ice.spacing_deg)
+                          spacing_deg=scene.ice.spacing_deg, warnings=list(inputs.warnings))
 
 
 @dataclass

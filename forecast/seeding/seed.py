@@ -22,8 +22,8 @@ MAX_SUBSAMPLES = 8               # per axis
 def seed_particles(lon2d, lat2d, concentration, thickness, bbox, spacing_m: float | None, min_concentration: float,
                    land: LandRaster, projection: LocalProjection, ice_density: float = 900.0,
                    default_thickness_m: float | None = None, u_east=None, v_north=None, source: str = "ice file",
-                   spacing_deg: float | None = None, subsamples: int | None = None
-                   ) -> tuple[ParticleState, SeedingReport]:
+                   spacing_deg: float | None = None, subsamples: int | None = None,
+                   warnings: list[str] | None = None) -> tuple[ParticleState, SeedingReport]:
     """Seed SPH particles from an ice grid.
 
     lon2d, lat2d: grid node coordinates (degrees, 2-D); concentration (1) and
@@ -33,7 +33,8 @@ def seed_particles(lon2d, lat2d, concentration, thickness, bbox, spacing_m: floa
     min_concentration (1); ice_density rho_i (kg/m3, default 900);
     default_thickness_m: used only where no thickness is given; source names the file
     in error messages. subsamples: quadrature points per cell axis (default: enough to
-    resolve the land raster and half the ice grid spacing, 2 to 8).
+    resolve the land raster and half the ice grid spacing, 2 to 8). warnings: earlier
+    warnings to carry in the report, ahead of the seeding's own.
     Raises InputError/SceneError for a box that is all land, no ice above the
     threshold, or NaN inside the ice area.
     """
@@ -44,7 +45,7 @@ def seed_particles(lon2d, lat2d, concentration, thickness, bbox, spacing_m: floa
         raise SceneError("ice.spacing_m", f"must be positive, got {spacing_m}")
     centre_lon = 0.5 * (lon_min + lon_max)
     sampler = _GridSampler(lon2d, lat2d, projection, centre_lon)
-    warnings: list[str] = []
+    warnings = list(warnings or [])     # the caller's (what ingest noticed) come first
     coastal = _coastal_gaps(sampler.lon2d, lat2d, concentration, land, projection)
     if coastal.any():
         concentration, thickness, u_east, v_north = (

@@ -404,6 +404,24 @@ def test_a_variable_mapping_reads_files_without_standard_names(scene_dir, tmp_pa
         load_scene(base, FAST + ["forcing.variables.eastward_breeze=wind_u"])
 
 
+def test_osisaf_without_its_status_flag_is_warned_of(scene_dir, tmp_path):
+    """FORMATS.md: land spill-over is severe in Liaodong Bay and only the status flag marks it;
+    a subset without the flag runs, but says that it could not be masked."""
+    import xarray as xr
+
+    from .readers.product_files import write_osisaf
+
+    path, _, _ = write_osisaf(tmp_path / "osisaf_full.nc")
+    with xr.open_dataset(path, decode_cf=False) as ds:
+        ds.drop_vars("status_flag").to_netcdf(tmp_path / "osisaf.nc")
+    scene = fast_scene(scene_dir, f"ice.file={tmp_path / 'osisaf.nc'}", "ice.default_thickness_m=0.3")
+    result = run_forecast(scene, tmp_path / "out")
+    said = [w for w in result.warnings if "without its status_flag" in w]
+    assert len(said) == 1 and "osisaf.nc" in said[0]
+    run = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert any("without its status_flag" in w for w in run["warnings"])
+
+
 def test_missing_thickness_needs_a_default(scene_dir, tmp_path):
     with netCDF4.Dataset(scene_dir / "ice.nc") as src, netCDF4.Dataset(tmp_path / "conc.nc", "w") as dst:
         for name, dim in src.dimensions.items():
