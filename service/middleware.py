@@ -12,10 +12,11 @@ log = logging.getLogger("icedrift.http")
 _FORECAST_ID = re.compile(r"^/v1/forecasts/([0-9a-f]{32})")
 
 
-async def _send_json(send, status: int, detail: str) -> None:
+async def _send_json(send, status: int, detail: str, headers=()) -> None:
     body = json.dumps({"detail": detail}).encode()
     await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                            *headers]})
     await send({"type": "http.response.body", "body": body})
 
 
@@ -42,13 +43,8 @@ class BearerGate:
         # compare_digest runs on every request, so the time taken does not tell the scheme
         allowed = hmac.compare_digest(credentials.strip(), self.expected)
         if scheme.lower() != b"bearer" or not allowed:
-            body = json.dumps({"detail": "missing or wrong bearer token (Authorization: Bearer <token>)"}).encode()
-            await send({"type": "http.response.start", "status": 401,
-                        "headers": [(b"content-type", b"application/json"),
-                                    (b"content-length", str(len(body)).encode()),
-                                    (b"www-authenticate", b"Bearer")]})
-            await send({"type": "http.response.body", "body": body})
-            return
+            return await _send_json(send, 401, "missing or wrong bearer token (Authorization: Bearer <token>)",
+                                    [(b"www-authenticate", b"Bearer")])
         return await self.app(scope, receive, send)
 
 

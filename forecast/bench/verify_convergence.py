@@ -216,7 +216,7 @@ def _plot_hunke(state, divergence, shear, days: float, path: Path) -> None:
     import matplotlib.pyplot as plt
     import matplotlib.tri as mtri
 
-    from forecast.verify.dynamics_hunke import BOX
+    from forecast.verify.dynamics_hunke import BOX, CELLS
 
     path.parent.mkdir(parents=True, exist_ok=True)
     x, y = state.x / 1e3, state.y / 1e3
@@ -239,7 +239,9 @@ def _plot_hunke(state, divergence, shear, days: float, path: Path) -> None:
         ax.set_ylabel("y (km)")
         ax.set_title(label)
         fig.colorbar(im, ax=ax, shrink=0.85)
-    sub = (np.arange(state.n) % 80 % 3 == 0) & (np.arange(state.n) // 80 % 3 == 0)
+    # every third particle of the lattice in each direction (particles keep their lattice order)
+    k = np.arange(state.n)
+    sub = (k % CELLS % 3 == 0) & (k // CELLS % 3 == 0)
     axes[1].quiver(x[sub], y[sub], state.u[sub], state.v[sub], color="white", scale=3.0, width=0.003)
     fig.suptitle(f"Hunke (2001) box (CICE box2001), {state.n} SPH particles at 16 km, mEVP, after {days:g} days")
     fig.savefig(path, dpi=100)

@@ -43,16 +43,19 @@ def uniform_forcing(n: int, u_air=0.0, v_air=0.0, u_water=0.0, v_water=0.0,
 
 
 def free_drift_steady(u_air, v_air, thickness, coriolis, air_density=1.3, air_drag=1.2e-3,
-                      water_density=1026.0, water_drag=5.5e-3, ice_density=900.0):
-    """Analytic steady free drift (PHYSICS.md section 5 case 1), with A in front of
-    both drags so that it cancels:
-        rho_i h f k x V + rho_w C_w |V| V = rho_a C_a |U_a| U_a.
-    In complex form V = T / (i a + b s) with a = rho_i h f, b = rho_w C_w, and the speed
-    s from |i a + b s| s = |T|:  s^2 = (-a^2 + sqrt(a^4 + 4 b^2 |T|^2)) / (2 b^2)."""
+                      water_density=1026.0, water_drag=5.5e-3, ice_density=900.0, u_water=0.0, v_water=0.0):
+    """Analytic steady free drift (PHYSICS.md section 5 case 1) in a current W, without
+    tilt, with A in front of both drags so that it cancels:
+        rho_i h f k x V + rho_w C_w |V - W| (V - W) = rho_a C_a |U_a| U_a.
+    With D = V - W in complex form, (i a + b s) D = T - i a W, a = rho_i h f, b = rho_w C_w,
+    s = |D|, so |i a + b s| s = |T - i a W| and
+    s^2 = (-a^2 + sqrt(a^4 + 4 b^2 |T - i a W|^2)) / (2 b^2)  (W = 0: still water)."""
     wind = np.asarray(u_air) + 1j * np.asarray(v_air)
+    water = np.asarray(u_water) + 1j * np.asarray(v_water)
     stress = air_density * air_drag * np.abs(wind) * wind
-    a = ice_density * thickness * np.asarray(coriolis)
+    a = ice_density * np.asarray(thickness) * np.asarray(coriolis)
     b = water_density * water_drag
-    speed_sq = (-a ** 2 + np.sqrt(a ** 4 + 4 * b ** 2 * np.abs(stress) ** 2)) / (2 * b ** 2)
-    velocity = stress / (1j * a + b * np.sqrt(speed_sq))
+    load = stress - 1j * a * water
+    speed_sq = (-a ** 2 + np.sqrt(a ** 4 + 4 * b ** 2 * np.abs(load) ** 2)) / (2 * b ** 2)
+    velocity = water + load / (1j * a + b * np.sqrt(speed_sq))
     return velocity.real, velocity.imag

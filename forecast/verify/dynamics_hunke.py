@@ -17,7 +17,8 @@ the compact eastern ice and the walls.
 The box has no analytic answer as a whole. The checks are those it allows:
 - **Free drift where the ice is weak.** In the open west, P = P* hbar exp(-C (1 - A)) is
   negligible (below 0.02 N/m at A <= 0.3), so each particle must move at the local steady
-  free drift with the current, which has an exact solution (``free_drift_with_current``).
+  free drift with the current, which has an exact solution
+  (``dynamics_common.free_drift_steady``).
   It is compared when the wind's time factor is at an extremum (t = 1, 5 or 9 days), where
   the quasi-steady lag vanishes to first order.
 - **The yield curve.** Every particle's stress lies on or inside the elliptical yield curve
@@ -41,7 +42,7 @@ from solver.params import IceParams
 from solver.rheology import make_rheology
 
 from . import CaseResult, case
-from .dynamics_common import lattice_state, uniform_forcing
+from .dynamics_common import free_drift_steady, lattice_state, uniform_forcing
 
 CELLS = 80
 SPACING = 16.0e3                 # m
@@ -70,25 +71,6 @@ def hunke_current(x, y):
 
 def initial_concentration(x, y):
     return x / BOX
-
-
-def free_drift_with_current(u_air, v_air, u_water, v_water, thickness, coriolis, params: IceParams):
-    """Steady free drift in a current, without tilt (A in front of both drags cancels):
-
-        rho_i h f k x V + rho_w C_w |V - W| (V - W) = rho_a C_a |U_a| U_a.
-
-    With D = V - W in complex form, (i a + b s) D = T - i a W, a = rho_i h f, b = rho_w C_w,
-    s = |D|, so |i a + b s| s = |T - i a W| and
-    s^2 = (-a^2 + sqrt(a^4 + 4 b^2 |T - i a W|^2)) / (2 b^2)."""
-    wind = np.asarray(u_air) + 1j * np.asarray(v_air)
-    water = np.asarray(u_water) + 1j * np.asarray(v_water)
-    stress = params.air_density * params.air_drag * np.abs(wind) * wind
-    a = params.ice_density * np.asarray(thickness) * np.asarray(coriolis)
-    b = params.water_density * params.water_drag
-    load = stress - 1j * a * water
-    speed_sq = (-a ** 2 + np.sqrt(a ** 4 + 4 * b ** 2 * np.abs(load) ** 2)) / (2 * b ** 2)
-    velocity = water + load / (1j * a + b * np.sqrt(speed_sq))
-    return velocity.real, velocity.imag
 
 
 def strength(params: IceParams, mean_thickness, concentration) -> np.ndarray:
@@ -147,7 +129,8 @@ def hunke_case(quick: bool) -> list[CaseResult]:
     f = 2.0 * params.earth_rotation
     ua, va = hunke_wind(state.x, state.y, t)
     uw, vw = hunke_current(state.x, state.y)
-    ue, ve = free_drift_with_current(ua, va, uw, vw, state.floe_thickness, f, params)
+    ue, ve = free_drift_steady(ua, va, state.floe_thickness, f, params.air_density, params.air_drag,
+                               params.water_density, params.water_drag, params.ice_density, uw, vw)
     expected = np.hypot(ue, ve)
     speed = np.hypot(state.u, state.v)
     margin = 3.0 * SPACING    # the walls' ghosts and the velocity limit act within about 2 cells

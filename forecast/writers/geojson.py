@@ -79,7 +79,7 @@ def export_particles(particles_nc: Path, path: Path) -> int:
             coords = np.column_stack([lon[k, index], lat[k, index]]).tolist()
             if len(coords) == 1:
                 coords.append(list(coords[0]))  # RFC 7946 LineString: two or more positions
-            last = int(index[-1])
+            last = int(last_index[k])
             props = {"id": int(ids[k]), "time": times[last], "active": bool(active_at_end[k])}
             for key, name in (("u_east_m_s", "u"), ("v_north_m_s", "v"), ("mass_kg", "mass"),
                               ("thickness_m", "thickness"), ("concentration", "concentration")):
