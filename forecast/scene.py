@@ -319,6 +319,19 @@ class Platform(_Section):
                                        description="K in the break frequency f = v/(K h), 1 (4-7).")
 
 
+class ScheduleRule(_Section):
+    """How a schedule sets the start of each run of this scene (CONTRACT: "each run's start is
+    the scheduled time, unless the scene gives a rule for it"). A run started directly (the CLI,
+    POST /v1/forecasts) has no fire time, so the table has no effect there."""
+
+    start_rule: Literal["fire-time", "scene"] = Field(
+        "fire-time", description='"fire-time": each scheduled run starts at its scheduled time plus '
+                                 'start_offset_hours; "scene": the scene\'s own start is kept.')
+    start_offset_hours: float = Field(0.0, ge=-240.0, le=240.0,
+                                      description="Added to the scheduled time to give the run's start, h "
+                                                  "(for example -6 to start at the last analysis).")
+
+
 def _utc(value: datetime) -> datetime:
     if value.tzinfo is None:
         return value.replace(tzinfo=timezone.utc)
@@ -337,6 +350,7 @@ class Scene(_Section):
     numerics: Numerics = Field(default_factory=Numerics)
     output: Output = Field(default_factory=Output)
     platforms: list[Platform] = Field(default_factory=list, description="Platforms for ice-risk reports.")
+    schedule: ScheduleRule | None = Field(None, description="The start rule a schedule applies to this scene.")
 
     @field_validator("start")
     @classmethod
@@ -377,9 +391,9 @@ def _located(loc: tuple) -> str:
     return ".".join(str(p) for p in loc)
 
 
-def _scene_error(exc: ValidationError, file: str | None) -> SceneError:
+def _scene_error(exc: ValidationError, file: str | None, prefix: tuple = ()) -> SceneError:
     err = exc.errors()[0]
-    key = _located(err["loc"]) or None
+    key = _located(prefix + tuple(err["loc"])) or None
     if err["type"] == "extra_forbidden":
         return SceneError(None, f"unknown key '{key}'", file)
     if err["type"] == "missing":
@@ -388,6 +402,17 @@ def _scene_error(exc: ValidationError, file: str | None) -> SceneError:
     value = err.get("input")
     shown = "" if isinstance(value, dict) else f" (got {value!r})"
     return SceneError(key, f"{msg}{shown}", file)
+
+
+def schedule_rule(table: Any) -> ScheduleRule:
+    """The scene's ``[schedule]`` table, validated on its own: a schedule reads it before the
+    rest of the scene, to set the start. Raises SceneError naming the key."""
+    if not isinstance(table, dict):
+        raise SceneError("schedule", f"must be a table of keys, got {type(table).__name__}")
+    try:
+        return ScheduleRule.model_validate(table)
+    except ValidationError as exc:
+        raise _scene_error(exc, None, prefix=("schedule",)) from None
 
 
 def _resolve(path: str | None, base_dir: Path, key: str = "", file: str | None = None) -> str | None:
@@ -536,7 +561,7 @@ def steps(scene: Scene, hours: float) -> int:
 # ---------------------------------------------------------------- documentation
 SECTIONS: dict[str, type[BaseModel]] = {
     "": Scene, "domain": Domain, "ice": Ice, "forcing": Forcing, "physics": Physics,
-    "numerics": Numerics, "output": Output, "platforms": Platform,
+    "numerics": Numerics, "output": Output, "platforms": Platform, "schedule": ScheduleRule,
 }
 
 

@@ -23,6 +23,7 @@ from croniter import croniter
 from sqlalchemy import select, update
 
 from forecast.errors import UserError
+from forecast.scene import schedule_rule
 from service import jobs
 from service.db import Job, Schedule, utcnow
 from service.scenes import PathEscape, accept, public_message
@@ -42,12 +43,26 @@ def due_time(cron: str, last: dt.datetime, now: dt.datetime) -> dt.datetime | No
     return croniter(cron, now + dt.timedelta(microseconds=1)).get_prev(dt.datetime)
 
 
+def start_rule(schedule: Schedule) -> tuple[str, float]:
+    """The start rule of a schedule's runs: the scene's ``[schedule]`` table when it has one
+    (CONTRACT: "unless the scene gives a rule for it"), else the schedule's own keys.
+
+    A malformed table is a SceneError naming its key (HTTP 422 at POST /v1/schedules; a firing
+    records it as the failed forecast's reason)."""
+    table = schedule.scene.get("schedule") if isinstance(schedule.scene, dict) else None
+    if table is None:
+        return schedule.start_rule, schedule.start_offset_hours
+    rule = schedule_rule(table)
+    return rule.start_rule, rule.start_offset_hours
+
+
 def scene_for(schedule: Schedule, fire_time: dt.datetime) -> dict:
     """The schedule's scene for one firing: its start is the fire time (plus the offset)
-    unless the schedule's start rule is "scene"."""
+    unless the start rule (start_rule above) is "scene"."""
     scene = dict(schedule.scene)
-    if schedule.start_rule == "fire-time":
-        start = fire_time + dt.timedelta(hours=schedule.start_offset_hours)
+    rule, offset_hours = start_rule(schedule)
+    if rule == "fire-time":
+        start = fire_time + dt.timedelta(hours=offset_hours)
         scene["start"] = start.isoformat().replace("+00:00", "Z")
     return scene
 

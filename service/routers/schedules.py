@@ -11,7 +11,7 @@ from sqlalchemy.exc import IntegrityError
 from service.db import Schedule, utcnow
 from service.deps import SessionDep, SettingsDep
 from service.scenes import build_ensemble, check_ensemble_limits, check_limits
-from service.scheduler import scene_for
+from service.scheduler import scene_for, start_rule
 from service.schemas import ScheduleCreate, ScheduleList, SchedulePublic
 
 router = APIRouter(prefix="/schedules", tags=["schedules"])
@@ -36,8 +36,9 @@ def checked_cron(expression: str, now: dt.datetime) -> dt.datetime:
 
 def public(schedule: Schedule) -> SchedulePublic:
     base = schedule.last_fire or schedule.created
-    return SchedulePublic(name=schedule.name, cron=schedule.cron, start_rule=schedule.start_rule,
-                          start_offset_hours=schedule.start_offset_hours, scene=schedule.scene,
+    rule, offset_hours = start_rule(schedule)   # the scene's [schedule] table, when it has one
+    return SchedulePublic(name=schedule.name, cron=schedule.cron, start_rule=rule,
+                          start_offset_hours=offset_hours, scene=schedule.scene,
                           created=schedule.created, last_fire=schedule.last_fire, last_job=schedule.last_job,
                           next_fire=croniter(schedule.cron, base).get_next(dt.datetime))
 
@@ -52,6 +53,13 @@ def create_schedule(body: ScheduleCreate, sf: SessionDep, settings: SettingsDep)
     next_fire = checked_cron(body.cron, now)
     schedule = Schedule(name=body.name, cron=body.cron, scene=body.scene, start_rule=body.start_rule,
                         start_offset_hours=body.start_offset_hours, created=now)
+    rule = start_rule(schedule)
+    given = {key: getattr(body, key) for key in ("start_rule", "start_offset_hours") if key in body.model_fields_set}
+    if "schedule" in body.scene:
+        for key, value in zip(("start_rule", "start_offset_hours"), rule):
+            if key in given and given[key] != value:
+                raise HTTPException(422, detail=f"key '{key}': {given[key]!r} contradicts the scene's "
+                                                f"schedule.{key} = {value!r}; give the rule in one place")
     scene, ensemble = build_ensemble(scene_for(schedule, next_fire), settings.data_dir)
     check_limits(scene, settings)
     if ensemble is not None:

@@ -248,6 +248,18 @@ def test_schedule_rejections(client):
     assert answer.status_code == 403 and "forcing.atmosphere" in answer.json()["detail"]
     answer = client.post("/v1/schedules", json={**base, "scene": scene(ice={"spacing_m": 100.0})})
     assert answer.status_code == 422 and "ICEDRIFT_MAX_PARTICLES" in answer.json()["detail"]
+    # the start rule in the scene's [schedule] table: a bad value names the key, a contradiction is refused
+    answer = client.post("/v1/schedules", json={**base, "scene": {**scene(name="bad"),
+                                                                  "schedule": {"start_rule": "noon"}}})
+    assert answer.status_code == 422 and "schedule.start_rule" in answer.json()["detail"]
+    answer = client.post("/v1/schedules", json={**base, "start_offset_hours": -3.0,
+                                                "scene": {**scene(name="bad"), "schedule": {"start_offset_hours": -6}}})
+    assert answer.status_code == 422 and "contradicts" in answer.json()["detail"]
+    answer = client.post("/v1/schedules", json={**base, "name": "yearly", "cron": "0 0 1 1 *",
+                                                "scene": {**scene(name="yearly"), "schedule": {"start_offset_hours": -6}}})
+    assert answer.status_code == 201, answer.text
+    assert (answer.json()["start_rule"], answer.json()["start_offset_hours"]) == ("fire-time", -6.0)
+    assert client.delete("/v1/schedules/yearly").status_code == 204
     answer = client.post("/v1/schedules", json={**base, "name": SCHEDULE})
     assert answer.status_code == 409 and SCHEDULE in answer.json()["detail"]
     assert client.delete("/v1/schedules/nothing-here").status_code == 404

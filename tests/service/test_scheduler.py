@@ -6,6 +6,7 @@ import datetime as dt
 
 import pytest
 
+from forecast.errors import SceneError
 from service import jobs
 from service.db import Schedule, init_db, make_engine
 from service.metrics import Metrics
@@ -40,6 +41,24 @@ def test_start_rule():
     assert scene_for(sched, fire)["start"] == "2026-01-31T18:00:00Z"
     sched.start_rule = "scene"
     assert scene_for(sched, fire)["start"] == "1999-01-01T00:00:00Z"
+
+
+def test_start_rule_from_the_scene():
+    # CONTRACT: "each run's start is the scheduled time, unless the scene gives a rule for it".
+    fire = dt.datetime(2026, 2, 1, 0, 0, tzinfo=UTC)
+    kept = Schedule(name="s", cron="0 0 * * *", start_rule="fire-time", start_offset_hours=0.0,
+                    scene={"name": "x", "start": "1999-01-01T00:00:00Z", "schedule": {"start_rule": "scene"}})
+    assert scene_for(kept, fire)["start"] == "1999-01-01T00:00:00Z"
+    offset = Schedule(name="s", cron="0 0 * * *", start_rule="fire-time", start_offset_hours=0.0,
+                      scene={"name": "x", "schedule": {"start_offset_hours": -6}})
+    assert scene_for(offset, fire)["start"] == "2026-01-31T18:00:00Z"
+    bad = Schedule(name="s", cron="0 0 * * *", start_rule="fire-time", start_offset_hours=0.0,
+                   scene={"name": "x", "schedule": {"start_rule": "midnight"}})
+    with pytest.raises(SceneError, match="schedule.start_rule"):
+        scene_for(bad, fire)
+    bad.scene = {"name": "x", "schedule": {"offset": 1}}
+    with pytest.raises(SceneError, match="unknown key 'schedule.offset'"):
+        scene_for(bad, fire)
 
 
 @pytest.fixture()
