@@ -3,6 +3,10 @@
 Thresholds (documented in docs/products.md):
 - ice is present at the site when the SPH concentration there is >= 0.15 (the ice-edge
   convention, PHYSICS.md section 8); first arrival is the first output time with ice;
+  hours with ice: each output time stands for the hours of the run nearer to it than to
+  any other output time (half the spacing to each neighbour, the first and last only
+  inwards), summed over the times with ice, so ice at every output time gives the run's
+  duration whatever output.interval_hours is;
 - the load ratio r is the forecast load at the largest floe thickness seen with ice,
   over the design load (``design_load_mn``, or the same formula at ``design_thickness_m``);
 - risk level: none (no ice arrives), low (r < 0.5), moderate (0.5 <= r < 0.8),
@@ -44,6 +48,17 @@ def risk_level(ratio: float | None, ice_arrives: bool, vibration: bool) -> str:
     return LEVELS[level]
 
 
+def hours_with_ice(times: list[str], present) -> float:
+    """Hours of the run represented by the output times with ice (see the module docstring).
+
+    ``times``: ISO 8601 UTC text, increasing; ``present``: one flag per time."""
+    if len(times) < 2:
+        return 0.0
+    hours = np.array([t.rstrip("Z") for t in times], "datetime64[s]").astype(np.int64) / 3600.0
+    edges = np.concatenate([hours[:1], 0.5 * (hours[1:] + hours[:-1]), hours[-1:]])
+    return float(np.sum(np.diff(edges)[np.asarray(present, bool)]))
+
+
 def _max(values, where) -> float | None:
     chosen = np.asarray(values, float)[where]
     chosen = chosen[np.isfinite(chosen)]
@@ -58,7 +73,7 @@ def assess_platform(platform, series: SiteSeries, ice_density: float, water_dens
              "width_m": platform.width_m, "design_thickness_m": platform.design_thickness_m,
              "ice_threshold_concentration": ICE_PRESENT,
              "first_arrival": series.times[int(np.argmax(present))] if arrives else None,
-             "hours_with_ice": int(np.count_nonzero(present)),
+             "hours_with_ice": hours_with_ice(series.times, present),
              "max_concentration": float(np.nanmax(series.concentration)) if len(series.times) else 0.0,
              "max_thickness_m": _max(series.floe_thickness, present),
              "max_drift_speed_m_s": _max(series.speed, present),

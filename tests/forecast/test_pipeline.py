@@ -285,6 +285,10 @@ def test_reports(fast_run):
         assert entry["risk_level"] in ("none", "low", "moderate", "high", "severe")
         assert entry["first_arrival"] == "1999-02-08T00:00:00Z", "both sites start inside the patch"
         assert entry["load"]["formula"] and entry["load"]["parameters"]
+        # ice at all three hourly records of the 2-h run is 2 h of ice, not 3 (half-hour
+        # shares are exact in binary floating point)
+        assert min(entry["series"]["concentration"]) >= entry["ice_threshold_concentration"]
+        assert entry["hours_with_ice"] == report["scene"]["duration_hours"] == 2.0
     assert report["platforms"][1]["ice_induced_vibration"]["natural_frequency_hz"] == 0.5
     series = report["summary"]
     assert len(series["time"]) == 3 and series["relative_area"][0] == 1.0

@@ -89,3 +89,30 @@ def test_assessment_uses_design_ice_and_flags_vibration():
     assert entry["risk_level"] in ("high", "severe")
     no_ice = assess_platform(vertical, _series([0.0, 0.1], [np.nan, np.nan], [np.nan, np.nan]), 900.0, 1026.0)
     assert no_ice["risk_level"] == "none" and no_ice["first_arrival"] is None
+
+
+def _timed_series(hours, conc):
+    """A site series at the given hours after 1999-02-08T06:00Z, thickness 0.3 m and 0.2 m/s where A > 0."""
+    times = [str(np.datetime64("1999-02-08T06:00:00") + np.timedelta64(int(h * 60), "m")) + "Z" for h in hours]
+    conc = np.array(conc, float)
+    thick = np.where(conc > 0, 0.3, np.nan)
+    return SiteSeries(times, conc, thick, conc * np.nan_to_num(thick), np.where(conc > 0, 0.2, np.nan),
+                      np.zeros(conc.size))
+
+
+@pytest.mark.parametrize("hours, conc, expected", [
+    # hourly output over 2 h with ice throughout: 2 h, not the 3 output times
+    ([0, 1, 2], [0.9, 0.9, 0.9], 2.0),
+    # 3-hourly output over 10 h (records at 0, 3, 6, 9 and the end): ice throughout is 10 h
+    ([0, 3, 6, 9, 10], [0.5] * 5, 10.0),
+    # the same schedule, ice at 3 h and 6 h only: shares 0-1.5-4.5-7.5-9.5-10 give 3 + 3 h
+    ([0, 3, 6, 9, 10], [0.0, 0.5, 0.5, 0.1, 0.0], 6.0),
+    # ice at the first and last records only: half an interval inwards each
+    ([0, 3, 6], [0.5, 0.0, 0.5], 3.0),
+    ([0, 1, 2], [0.0, 0.1, 0.0], 0.0),
+])
+def test_hours_with_ice_follow_the_output_spacing(hours, conc, expected):
+    vertical = Platform(name="JZ20-2", lon=121.8, lat=40.5, width_m=1.5)
+    entry = assess_platform(vertical, _timed_series(hours, conc), 900.0, 1026.0)
+    # sums of half-hour multiples: exact in binary floating point
+    assert entry["hours_with_ice"] == expected
