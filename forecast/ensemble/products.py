@@ -110,11 +110,12 @@ def write_ensemble_fields(path: Path, fields: EnsembleFields, start_text: str, a
             var = nc.createVariable(name, "f4", ("time", "lat", "lon"), zlib=True, complevel=4, shuffle=True,
                                     chunksizes=chunks, fill_value=FILL_FLOAT32)
             attrs = {"long_name": long_name, "units": units, "cell_methods": methods, "grid_mapping": "crs",
-                     "coordinates": "lat lon", "cell_measures": "area: cell_area", "valid_min": 0.0}
+                     "coordinates": "lat lon", "cell_measures": "area: cell_area",
+                     "valid_min": np.float32(0.0)}   # of the variable's type (CF 2.5.1)
             if standard is not None:
                 attrs["standard_name"] = standard
             if name == "ice_probability":
-                attrs["valid_max"] = 1.0
+                attrs["valid_max"] = np.float32(1.0)
                 attrs["threshold_concentration"] = ICE_EDGE_CONCENTRATION
             var.setncatts(attrs)
             var[:] = np.ma.masked_invalid(fields.values[name])

@@ -2,7 +2,8 @@
 
 Both NetCDF writers take their variable metadata from :data:`VARIABLES`, so a
 name, unit or standard_name is written the same way in fields.nc, particles.nc and
-the checkpoint.
+the checkpoint. valid_min and valid_max are of the variable's own type (CF 2.5.1 and
+Appendix A: a float64 bound on a float32 variable is an error for cf-checker).
 """
 from __future__ import annotations
 
@@ -14,12 +15,14 @@ FILL_FLOAT64 = 9.969209968386869e36     # the netCDF default fill for float64
 #: product variable -> (dtype, attributes)
 VARIABLES: dict[str, tuple[str, dict[str, str]]] = {
     "siconc": ("f4", {"standard_name": "sea_ice_area_fraction", "long_name": "sea-ice concentration",
-                      "units": "1", "valid_min": 0.0, "valid_max": 1.0}),
+                      "units": "1", "valid_min": np.float32(0.0), "valid_max": np.float32(1.0)}),
     # As CMIP6 SImon: both are sea_ice_thickness, told apart by cell_methods.
     "sithick": ("f4", {"standard_name": "sea_ice_thickness", "long_name": "floe thickness where there is ice",
-                       "units": "m", "valid_min": 0.0, "cell_methods": "area: mean where sea_ice"}),
+                       "units": "m", "valid_min": np.float32(0.0),
+                       "cell_methods": "area: mean where sea_ice"}),
     "sivol": ("f4", {"standard_name": "sea_ice_thickness",
-                     "long_name": "mean ice thickness A*h (ice volume per unit area)", "units": "m", "valid_min": 0.0,
+                     "long_name": "mean ice thickness A*h (ice volume per unit area)", "units": "m",
+                     "valid_min": np.float32(0.0),
                      "cell_methods": "area: mean"}),
     "siu": ("f4", {"standard_name": "eastward_sea_ice_velocity", "long_name": "eastward ice velocity", "units": "m s-1"}),
     "siv": ("f4", {"standard_name": "northward_sea_ice_velocity", "long_name": "northward ice velocity", "units": "m s-1"}),

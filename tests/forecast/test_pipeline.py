@@ -233,6 +233,21 @@ def test_fields_nc_is_cf_and_conserves_volume(fast_run):
     assert np.allclose(grid_volume, particle_volume, rtol=1e-6)
 
 
+def test_netcdf_range_and_fill_attributes_have_the_variable_type(fast_run):
+    """CF 2.5.1 / Appendix A: _FillValue, valid_min, valid_max and valid_range are of the
+    data variable's type (cf-checker reports a float64 valid_max on a float32 variable)."""
+    out, _, _ = fast_run
+    checked = 0
+    for product in ("fields.nc", "particles.nc"):
+        with netCDF4.Dataset(out / product) as nc:
+            for var in nc.variables.values():
+                for attr in ("_FillValue", "valid_min", "valid_max", "valid_range"):
+                    if attr in var.ncattrs():
+                        assert np.asarray(var.getncattr(attr)).dtype == var.dtype, f"{product} {var.name}:{attr}"
+                        checked += 1
+    assert checked >= 18, "five fills and four range bounds in fields.nc, nine fills in particles.nc"
+
+
 def test_xarray_decodes_products(fast_run):
     xr = pytest.importorskip("xarray")
     out, _, _ = fast_run

@@ -89,3 +89,21 @@ def test_written_file_is_cf_and_reads_back(tmp_path):
         assert ds.attrs["realization_count"] == 3
         assert float(ds.ice_probability[0, 1, 0]) == 1.0
         assert np.isnan(float(ds.siconc_mean[0, 0, 0]))
+
+
+def test_range_and_fill_attributes_have_the_variable_type(tmp_path):
+    """CF 2.5.1 / Appendix A: _FillValue, valid_min and valid_max are of the data
+    variable's type (float32 here), read back through netCDF4."""
+    import netCDF4
+
+    fields = ensemble_fields(_three())
+    path = write_ensemble_fields(tmp_path / "ensemble_fields.nc", fields, "1999-02-08 06:00:00",
+                                 {"Conventions": "CF-1.8", "title": "test"})
+    checked = 0
+    with netCDF4.Dataset(path) as nc:
+        for var in nc.variables.values():
+            for attr in ("_FillValue", "valid_min", "valid_max", "valid_range"):
+                if attr in var.ncattrs():
+                    assert np.asarray(var.getncattr(attr)).dtype == var.dtype, f"{var.name}:{attr}"
+                    checked += 1
+    assert checked >= 2 * len(fields.values) + 1, "a fill and a valid_min per field, ice_probability's valid_max"
