@@ -9,6 +9,11 @@ exactly what fields.nc and particles.nc hold (and a restarted run needs no extra
   a MultiPolygon (contours of the gridded concentration, by contourpy), clipped to
   the water geometry and the scene box. Exterior rings run counter-clockwise and
   holes clockwise (RFC 7946 section 3.1.6); every ring is closed.
+
+Positions are written to :data:`COORDINATE_DECIMALS` decimals of a degree (RFC 7946
+section 11.2), and a particle's float32 values (u, v, thickness, concentration) with the
+shortest digits that give back the float32 of particles.nc: the 15-17 significant digits
+of a float64 made the seed case's particles.geojson 1.6 times the size.
 """
 from __future__ import annotations
 
@@ -25,6 +30,9 @@ from pyproj import Transformer
 from shapely.geometry.polygon import orient
 
 ICE_EDGE_CONCENTRATION = 0.15  # the conventional ice-edge threshold (shared PHYSICS.md section 8), 1
+# decimals of a degree in the GeoJSON positions: 1e-6 degree is 0.11 m of latitude (RFC 7946
+# section 11.2's example), far below the forecast's position error and the output grid's cells
+COORDINATE_DECIMALS = 6
 
 
 def iso_time(nc_time, index: int) -> str:
@@ -57,15 +65,16 @@ def export_particles(particles_nc: Path, path: Path) -> int:
     the whole collection with the same separators (the encoding is compositional)."""
     encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
     with netCDF4.Dataset(particles_nc) as nc:
-        lon = np.ma.filled(nc["lon"][:].astype(float), np.nan)
-        lat = np.ma.filled(nc["lat"][:].astype(float), np.nan)
+        lon = np.round(np.ma.filled(nc["lon"][:].astype(float), np.nan), COORDINATE_DECIMALS)
+        lat = np.round(np.ma.filled(nc["lat"][:].astype(float), np.nan), COORDINATE_DECIMALS)
         valid = np.isfinite(lon) & np.isfinite(lat)
         # each particle's last active record (0 where it has none: such particles are skipped)
         last_index = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1) if valid.size else np.zeros(0, int)
         rows = np.arange(valid.shape[0])
         ids = np.asarray(nc["trajectory"][:])
-        # only the values at the last active record are kept, one variable read at a time
-        final = {name: np.ma.filled(nc[name][:].astype(float), np.nan)[rows, last_index]
+        # only the values at the last active record are kept, one variable read at a time,
+        # in the variable's own type (float32 values are written with a float32's digits)
+        final = {name: np.ma.filled(nc[name][:], np.nan)[rows, last_index]
                  for name in ("u", "v", "mass", "thickness", "concentration")}
         active_at_end = np.ma.filled(nc["alive"][:, -1], 0) == 1
         times = iso_times(nc["time"])
@@ -84,7 +93,7 @@ def export_particles(particles_nc: Path, path: Path) -> int:
             for key, name in (("u_east_m_s", "u"), ("v_north_m_s", "v"), ("mass_kg", "mass"),
                               ("thickness_m", "thickness"), ("concentration", "concentration")):
                 value = final[name][k]
-                props[key] = float(value) if np.isfinite(value) else None
+                props[key] = float(str(value)) if np.isfinite(value) else None
             if count:
                 out.write(",")
             out.write(encoder.encode({"type": "Feature", "id": int(ids[k]),
@@ -120,14 +129,16 @@ def _as_multipolygon(geometry) -> MultiPolygon:
 
 
 def ice_edge_geometry(lon, lat, concentration, clip) -> MultiPolygon:
-    """The siconc >= 0.15 region of one gridded field as an oriented MultiPolygon in lon/lat."""
+    """The siconc >= 0.15 region of one gridded field as an oriented MultiPolygon in lon/lat,
+    its vertices on the 10^-COORDINATE_DECIMALS degree grid (shapely.set_precision keeps
+    the geometry valid while it snaps)."""
     conc = np.ma.filled(np.ma.masked_invalid(np.ma.asarray(concentration, float)), 0.0)
     if lon.size < 2 or lat.size < 2 or not np.any(conc >= ICE_EDGE_CONCENTRATION):
         return MultiPolygon()
     gen = contourpy.contour_generator(x=lon, y=lat, z=conc, fill_type=contourpy.FillType.OuterOffset)
     points, offsets = gen.filled(ICE_EDGE_CONCENTRATION, np.inf)
     region = shapely.union_all(_polygons(points, offsets))
-    return _as_multipolygon(region.intersection(clip))
+    return _as_multipolygon(shapely.set_precision(region.intersection(clip), 10.0 ** -COORDINATE_DECIMALS))
 
 
 @functools.lru_cache(maxsize=8)

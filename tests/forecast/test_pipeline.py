@@ -292,6 +292,41 @@ def test_geojson_products_are_rfc7946(fast_run):
         assert shape(geom).is_valid
 
 
+def _decimals(value: float) -> int:
+    text = repr(float(value))
+    assert "e" not in text, text
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+def test_geojson_precision_is_that_of_the_products(fast_run):
+    """Positions to 1e-6 degree (RFC 7946 section 11.2), each within half of that of
+    particles.nc; float32 properties with a float32's digits, giving back particles.nc's value."""
+    out, _, _ = fast_run
+    tracks = json.loads((out / "particles.geojson").read_text())
+    with netCDF4.Dataset(out / "particles.nc") as nc:
+        ids = list(np.asarray(nc["trajectory"][:]))
+        lon, lat = np.ma.filled(nc["lon"][:], np.nan), np.ma.filled(nc["lat"][:], np.nan)
+        thickness, concentration = nc["thickness"][:], nc["concentration"][:]
+    for feature in tracks["features"]:
+        row = ids.index(feature["properties"]["id"])
+        coords = np.array(feature["geometry"]["coordinates"])
+        assert max(_decimals(c) for c in coords.ravel()) <= 6
+        valid = np.isfinite(lon[row])
+        # rounding to 6 decimals moves a position by at most 0.5e-6 degree; the float64
+        # nearest the decimal is off by at most 7e-15 near 122 degrees, and 1e-12 covers it
+        assert np.max(np.abs(coords[:, 0] - lon[row, valid])) <= 0.5e-6 + 1e-12
+        assert np.max(np.abs(coords[:, 1] - lat[row, valid])) <= 0.5e-6 + 1e-12
+        last = np.flatnonzero(valid)[-1]
+        for key, values in (("thickness_m", thickness), ("concentration", concentration)):
+            assert np.float32(feature["properties"][key]) == values[row, last], "the float32 read back exactly"
+            assert feature["properties"][key] == float(str(values[row, last])), "a float32's shortest digits"
+    edges = json.loads((out / "ice_edge.geojson").read_text())
+    for feature in edges["features"]:
+        coords = np.array([c for polygon in feature["geometry"]["coordinates"] for ring in polygon for c in ring])
+        assert max(_decimals(c) for c in coords.ravel()) <= 6
+        assert shape(feature["geometry"]).is_valid, "snapping to 1e-6 degree keeps the polygons valid"
+
+
 def test_reports(fast_run):
     out, result, _ = fast_run
     report = json.loads((out / "report.json").read_text())
