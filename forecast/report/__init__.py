@@ -10,7 +10,7 @@ from pathlib import Path
 from forecast.report.figures import draw_map, draw_timeseries
 from forecast.report.html import render_html
 from forecast.report.runinfo import parallel_record, physics_record, software_versions
-from forecast.report.summary import drift_statistics, summary_series
+from forecast.report.summary import UNITS, drift_statistics, summary_series
 from forecast.risk import assess_platform, site_series
 from forecast.scene import canonical_json, input_digests
 from forecast.simulation import warning_summary
@@ -64,7 +64,7 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
         warnings.append(f"gridded ice volume differs from the particles' by {worst_volume:.2%} (more than 1%)")
     scene_data = json.loads(canonical_json(scene))
     report = {"scene": scene_data, "scene_digest": digest, "summary": series, "drift": drift,
-              "platforms": platforms, "warnings": warnings}
+              "units": UNITS, "platforms": platforms, "warnings": warnings}
     _json(report, work / "report.json")
     if "report.html" in scene.output.products:
         title = f"{scene.name}: {series['time'][0]} to {series['time'][-1]}" if series["time"] else scene.name

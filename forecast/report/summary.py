@@ -24,6 +24,19 @@ SERIES = ("mean_thickness_m", "mean_concentration", "ice_extent_km2", "relative_
           "centroid_lon", "centroid_lat", "active_particles", "ice_volume_m3")
 
 
+#: the unit of each summary series and drift statistic, written into report.json as
+#: ``units`` (UDUNITS spelling, as in the NetCDF products)
+UNITS = {
+    "summary": {"time": "ISO 8601 UTC", "mean_thickness_m": "m", "mean_concentration": "1",
+                "ice_extent_km2": "km2", "relative_area": "1", "particle_area_km2": "km2",
+                "relative_particle_area": "1", "mean_u_east": "m s-1", "mean_v_north": "m s-1",
+                "mean_speed": "m s-1", "mean_along_axis": "m s-1", "centroid_lon": "degrees_east",
+                "centroid_lat": "degrees_north", "active_particles": "1", "ice_volume_m3": "m3"},
+    "drift": {"net_drift_km": "km", "drift_east_km": "km", "drift_north_km": "km",
+              "drift_bearing_deg": "degree clockwise from north", "along_axis_reversals": "1"},
+}
+
+
 def _masked(var):
     """A (trajectory, time) variable as float64 with NaN where it is masked, read at once."""
     return np.ma.filled(var[:].astype(float), np.nan)
@@ -86,7 +99,8 @@ def drift_statistics(series: dict) -> dict:
     lon = [v for v in series["centroid_lon"] if v is not None]
     lat = [v for v in series["centroid_lat"] if v is not None]
     if len(lon) < 2:
-        return {"net_drift_km": 0.0, "drift_bearing_deg": None, "along_axis_reversals": 0}
+        return {"net_drift_km": 0.0, "drift_east_km": 0.0, "drift_north_km": 0.0, "drift_bearing_deg": None,
+                "along_axis_reversals": 0}
     dx = (lon[-1] - lon[0]) * 111.195 * np.cos(np.deg2rad(0.5 * (lat[0] + lat[-1])))
     dy = (lat[-1] - lat[0]) * 111.195
     along = np.array([v for v in series["mean_along_axis"] if v is not None])

@@ -361,6 +361,16 @@ def test_reports(fast_run):
         assert run["parallel"]["threading_layer"] == "workqueue" and run["parallel"]["tbb_fallback_reason"]
 
 
+def test_report_states_the_unit_of_every_series(fast_run):
+    out, _, _ = fast_run
+    report = json.loads((out / "report.json").read_text())
+    units = report["units"]
+    assert set(units["summary"]) == set(report["summary"]), "a unit for every summary series, and no other"
+    assert set(units["drift"]) == set(report["drift"])
+    assert {units["summary"][k] for k in ("mean_u_east", "mean_v_north", "mean_speed", "mean_along_axis")} == {"m s-1"}
+    assert units["summary"]["ice_extent_km2"] == "km2" and units["drift"]["net_drift_km"] == "km"
+
+
 def test_two_runs_are_bit_identical(scene_dir, fast_run, tmp_path):
     first, _, _ = fast_run
     run_forecast(fast_scene(scene_dir), tmp_path)

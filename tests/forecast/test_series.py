@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from forecast.projection import LocalProjection
-from forecast.report.summary import summary_series
+from forecast.report.summary import UNITS, drift_statistics, summary_series
 from forecast.risk.site import site_series
 from forecast.writers.sph_interpolation import sample_particles
 
@@ -70,3 +70,11 @@ def test_site_series_is_the_sph_sum_at_each_time(particles_nc):
             np.testing.assert_array_equal(got[i].u_east[k], expected["u_east"][i])
     assert got[0].concentration.min() > 0.0      # the site sits among the particles
     assert np.all(got[1].concentration == 0.0)   # 70 km away: no ice (kernel support 3 l = 4.5 km)
+
+
+@pytest.mark.parametrize("lon, lat", [([121.5, 121.6], [40.5, 40.4]), ([121.5], [40.5]), ([None, None], [None, None])])
+def test_drift_statistics_have_every_key_and_its_unit(lon, lat):
+    """Fewer than two centroids (one output time, or no ice left) give the same keys,
+    each with its unit in report.json's units table."""
+    series = {"centroid_lon": lon, "centroid_lat": lat, "mean_along_axis": [0.1] * len(lon)}
+    assert set(drift_statistics(series)) == set(UNITS["drift"])
