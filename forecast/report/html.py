@@ -37,14 +37,22 @@ def render_html(report: dict) -> str:
     for p in report["platforms"]:
         load = p["load"]
         params = ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in load["parameters"].items())
+        cross = p["load_cross_check"]
+        cross_params = ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in cross["parameters"].items())
+        design_note = p["design_load_source"]
+        if design_note != "given":
+            design_note += f", h = {_fmt(p['design_thickness_m'])} m"
         vib = p.get("ice_induced_vibration")
         vib_text = "-" if not vib else ("flagged" if vib["flagged"] else "not flagged")
         platform_rows.append(
             f"<tr><td>{escape(p['name'])}</td><td>{escape(p['structure'])}</td><td>{_fmt(p['first_arrival'])}</td>"
+            f"<td>{_fmt(p['hours_with_ice'])}</td>"
             f"<td>{_fmt(p['max_thickness_m'])}</td><td>{_fmt(p['max_concentration'])}</td>"
             f"<td>{_fmt(p['max_drift_speed_m_s'])}</td><td>{_fmt(load['force_mn'])} MN<br><small>{escape(load['method'])}:"
             f" {escape(load['formula'])}; {escape(params)}</small></td>"
-            f"<td>{_fmt(p['load_cross_check']['force_mn'])} MN</td><td>{_fmt(p['load_ratio'])}</td>"
+            f"<td>{_fmt(cross['force_mn'])} MN<br><small>{escape(cross['formula'])}; {escape(cross_params)}</small></td>"
+            f"<td>{_fmt(p['design_load_mn'])} MN<br><small>{escape(design_note)}</small></td>"
+            f"<td>{_fmt(p['load_ratio'])}</td>"
             f"<td>{vib_text}</td><td class=\"{p['risk_level']}\">{p['risk_level']}</td></tr>")
     warnings = "".join(f"<li>{escape(w)}</li>" for w in report.get("warnings", [])) or "<li>none</li>"
     return f"""<!DOCTYPE html>
@@ -57,9 +65,10 @@ thermodynamics {'on' if scene['physics']['thermodynamics'] else 'off'}.</p>
 <h2>Map</h2><img src="map.png" alt="drift map">
 <h2>Time series</h2><img src="timeseries.png" alt="time series">
 <h2>Platforms</h2>
-<table><tr><th>platform</th><th>structure</th><th>first ice</th><th>max h (m)</th><th>max A</th>
-<th>max speed (m/s)</th><th>load at max h</th><th>Korzhavin</th><th>load / design</th><th>vibration</th>
-<th>risk</th></tr>{''.join(platform_rows) or '<tr><td colspan="11">no platforms</td></tr>'}</table>
+<table><tr><th>platform</th><th>structure</th><th>first ice</th><th>hours with ice</th><th>max h (m)</th>
+<th>max A</th><th>max speed (m/s)</th><th>load at max h</th><th>Korzhavin</th><th>design load</th>
+<th>load / design</th><th>vibration</th>
+<th>risk</th></tr>{''.join(platform_rows) or '<tr><td colspan="13">no platforms</td></tr>'}</table>
 <p class="none">Risk levels: none (no ice with A &ge; 0.15 reaches the site), low (load ratio &lt; 0.5),
 moderate (0.5-0.8), high (0.8-1.0 or cone vibration flagged), severe (&ge; 1.0); the ratio compares
 the load at the largest forecast floe thickness with the platform's design ice.</p>

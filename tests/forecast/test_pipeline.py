@@ -6,6 +6,7 @@ import gc
 import json
 import os
 import platform
+import re
 import sys
 from pathlib import Path
 
@@ -369,6 +370,25 @@ def test_report_states_the_unit_of_every_series(fast_run):
     assert set(units["drift"]) == set(report["drift"])
     assert {units["summary"][k] for k in ("mean_u_east", "mean_v_north", "mean_speed", "mean_along_axis")} == {"m s-1"}
     assert units["summary"]["ice_extent_km2"] == "km2" and units["drift"]["net_drift_km"] == "km"
+
+
+def test_report_html_has_each_platform_figure_of_report_json(fast_run):
+    """The page gives what an operator needs to check the risk level: the hours with ice,
+    both load formulas with their parameters, and the design load the ratio divides by."""
+    out, _, _ = fast_run
+    report = json.loads((out / "report.json").read_text())
+    html = (out / "report.html").read_text()
+    rows = re.findall(r"<tr>(<td>.*?)</tr>", html, flags=re.S)
+    assert len(rows) == len(report["platforms"])
+    for entry, row in zip(report["platforms"], rows):
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", row, flags=re.S)
+        assert cells[0] == entry["name"]
+        assert cells[3] == f"{entry['hours_with_ice']:.3g}"
+        assert cells[8].startswith(f"{entry['load_cross_check']['force_mn']:.3g} MN")
+        assert entry["load_cross_check"]["formula"] in cells[8]
+        assert cells[9].startswith(f"{entry['design_load_mn']:.3g} MN")
+        assert f"h = {entry['design_thickness_m']:.3g} m" in cells[9]
+        assert cells[10] == f"{entry['load_ratio']:.3g}"
 
 
 def test_two_runs_are_bit_identical(scene_dir, fast_run, tmp_path):
