@@ -75,6 +75,19 @@ def _check_mapped(reader, mapping: dict[str, str], asked, key: str, path: str) -
                              f"variable of that name", variable=var_name)
 
 
+def _check_platforms_on_water(scene: Scene, water) -> None:
+    """A platform whose position lies on land never sees ice: its report would say risk
+    "none" for a misplaced coordinate. Refuse it, naming the platform (a point on the
+    coastline itself counts as water)."""
+    import shapely
+
+    for index, platform in enumerate(scene.platforms):
+        if not shapely.covers(water, shapely.Point(platform.lon, platform.lat)):
+            raise SceneError(f"platforms.{index}", f"{platform.name} at {platform.lon}, {platform.lat} lies on "
+                             f"land in the coastline of domain.land = {scene.domain.land!r}; a platform must "
+                             "stand in water")
+
+
 def ingest(scene: Scene) -> Inputs:
     """Open and check every input of ``scene``."""
     from forecast import coast
@@ -149,6 +162,7 @@ def ingest(scene: Scene) -> Inputs:
         environment.require(atmosphere_required + (WATER if len(readers) > 1 else []), t0, t1)
         land = coast.land_raster(bbox, projection, scene.domain.land, scene.domain.land_cell_m)
         water = coast.water_geometry(bbox, scene.domain.land)
+        _check_platforms_on_water(scene, water)
         forcing_files.pop_all()                  # kept open: the environment reads them as the run goes
     provenance = {"sea_ice_area_fraction": grid.source, "sea_ice_thickness": thickness_source}
     return Inputs(projection, environment, grid, thickness_source, land, water, projection.box_extent(bbox, 50),

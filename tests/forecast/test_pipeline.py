@@ -530,6 +530,17 @@ def test_unstable_explicit_method_is_refused(scene_dir, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_platform_on_land_is_refused(scene_dir, tmp_path):
+    """A platform placed on land (a swapped or mistyped coordinate) never sees ice, and its
+    report would say risk "none": the run is refused naming the platform, and writes nothing.
+    121.0 E, 40.95 N is on the Liaodong shore north-west of the bay in GSHHG."""
+    scene = load_scene(scene_dir / "scene.toml", ["platforms.1.lon=121.0", "platforms.1.lat=40.95",
+                                                  "duration_hours=1"])
+    with pytest.raises(SceneError, match=r"key 'platforms\.1': JZ9-3 at 121\.0, 40\.95 lies on land"):
+        run_forecast(scene, tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_scene_errors_name_the_key(scene_dir):
     with pytest.raises(SceneError, match="unknown key 'physics.viscosity'"):
         load_scene(scene_dir / "scene.toml", ["physics.viscosity=1"])

@@ -115,6 +115,18 @@ def test_inputs_that_cannot_run_the_scene_are_refused_at_submission(client):
     assert client.get("/v1/forecasts").json()["count"] == before
 
 
+def test_a_platform_on_land_is_refused_at_submission(client):
+    """JZ9-3 moved onto the shore (122.4 E, 40.95 N is land in GSHHG): its report would say
+    risk "none" whatever the ice does, so the scene is a 422 naming the platform; nothing is queued."""
+    before = client.get("/v1/forecasts").json()["count"]
+    body = seed_scene("liaodong_1999")
+    body["platforms"][0].update(lon=122.4, lat=40.95)
+    answer = client.post("/v1/forecasts", json=body)
+    assert answer.status_code == 422, answer.text
+    assert "key 'platforms.0': JZ9-3 at 122.4, 40.95 lies on land" in answer.json()["detail"]
+    assert client.get("/v1/forecasts").json()["count"] == before
+
+
 def test_malformed_json_and_missing_file(client):
     answer = client.post("/v1/forecasts", content=b"{not json", headers={"Content-Type": "application/json"})
     assert answer.status_code == 422
