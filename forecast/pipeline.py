@@ -12,9 +12,11 @@
 Everything is written inside ``out_dir/.work`` and renamed into ``out_dir`` only when
 the whole run has succeeded, run.json last; a failed run leaves no product that looks
 complete. A bad input or an unstable configuration raises a UserError subclass and
-removes the partial work; ``cancel()`` returning True raises Cancelled, likewise. Any
-other failure keeps the latest checkpoint, and the next run of the same scene into the
-same folder resumes from it (bit-identical to an uninterrupted run).
+removes the partial work, and the run folder if the run made it; ``cancel()`` returning
+True raises Cancelled, likewise. An ``out_dir`` that is a file or cannot be made is an
+InputError naming it. Any other failure keeps the latest checkpoint, and the next run
+of the same scene into the same folder resumes from it (bit-identical to an
+uninterrupted run).
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ from typing import Callable
 import numpy as np
 
 from forecast.errors import Cancelled, InputError, SceneError, UserError
-from forecast.products import FIGURES, PRODUCTS, WORK_DIR
+from forecast.products import FIGURES, PRODUCTS, WORK_DIR, make_run_folder, remove_made_folders
 from forecast.scene import Scene, scene_digest, steps
 from forecast.simulation import Simulation, build_model
 from forecast.timestep import attach as attach_time_steps
@@ -318,7 +320,7 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
             on_stage(stage)
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    made = make_run_folder(out_dir)
     work = out_dir / WORK_DIR
     _clear_products(out_dir)
     meter = _Progress(progress, cancel)
@@ -382,6 +384,7 @@ def run_forecast(scene: Scene, out_dir: Path, progress: Callable[[float, str], N
         _close_quietly(simulation)
         shutil.rmtree(work, ignore_errors=True)
         _clear_products(out_dir)
+        remove_made_folders(made)
         raise
     except BaseException:
         _close_quietly(simulation)

@@ -42,6 +42,7 @@ from forecast.ensemble.products import (ensemble_fields, open_reference, platfor
                                         write_ensemble_fields)
 from forecast.ensemble.shared import preload, shared_bytes
 from forecast.errors import Cancelled, SceneError, UserError
+from forecast.products import make_run_folder, remove_made_folders
 
 SCHEDULER_ENV = "ICEDRIFT_DASK_SCHEDULER"
 #: the ensemble products (written in this order, ensemble.json last) and their media types
@@ -369,7 +370,7 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     from forecast.scene import canonical_json, scene_digest
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    made = make_run_folder(out_dir)
     for name in PRODUCTS:
         (out_dir / name).unlink(missing_ok=True)
     work = out_dir / WORK_DIR
@@ -436,3 +437,4 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
         return EnsembleResult(out_dir, products, record, timings)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+        remove_made_folders(made)           # only where nothing was written: a failed run

@@ -445,6 +445,24 @@ def test_forcing_gap_fails_cleanly(scene_dir, tmp_path):
     assert list(tmp_path.iterdir()) == [], "no product, stale or new, survives a failed run"
 
 
+def test_a_failed_run_removes_the_folders_it_made(scene_dir, tmp_path):
+    """A run that fails on bad input into a folder that did not exist leaves no empty run
+    folder (nor the parents it made) behind; an existing folder stays."""
+    with pytest.raises(InputError, match="does not cover the run"):
+        run_forecast(load_scene(scene_dir / "scene.toml", ["duration_hours=48"]), tmp_path / "runs" / "new")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_folder_that_cannot_be_made_is_named(scene_dir, tmp_path):
+    scene = load_scene(scene_dir / "scene.toml", ["duration_hours=1"])
+    (tmp_path / "a-file").write_text("not a folder")
+    with pytest.raises(InputError, match=r"a-file: cannot be the run folder: it exists and is not a folder"):
+        run_forecast(scene, tmp_path / "a-file")
+    with pytest.raises(InputError, match=r"a-file/run: cannot make the run folder: Not a directory"):
+        run_forecast(scene, tmp_path / "a-file" / "run")
+    assert (tmp_path / "a-file").read_text() == "not a folder"
+
+
 def test_merged_currents_with_a_tides_file_are_refused(scene_dir, tmp_path):
     """CMEMS's hourly merged surface currents include the tides (FORMATS.md): with a tides
     file as well, the tidal currents would be counted twice."""
@@ -647,6 +665,12 @@ def test_icedrift_run_command_exit_codes(scene_dir, tmp_path):
     assert ok.returncode == 0, ok.stderr
     assert "forecast written to" in ok.stdout and "platform JZ20-2" in ok.stdout
     assert sorted(p.name for p in (tmp_path / "ok").iterdir()) == ["report.json", "run.json"]
+    # --out naming a file is bad input: exit 2 and one line naming it (it was exit 1, FileExistsError)
+    taken = subprocess.run(command + ["--out", str(tmp_path / "ok" / "run.json")], capture_output=True, text=True,
+                           timeout=300)
+    assert taken.returncode == 2
+    assert taken.stderr.strip().splitlines() == [f"icedrift: error: {tmp_path / 'ok' / 'run.json'}: cannot be the "
+                                                 "run folder: it exists and is not a folder"]
 
 
 def test_iso_times_matches_the_per_record_text(tmp_path):

@@ -185,6 +185,21 @@ def test_cli_errors_name_the_key(tmp_path, monkeypatch):
     assert resolve_scheduler("tcp://10.0.0.5:8786") == "tcp://10.0.0.5:8786"
 
 
+def test_a_failed_ensemble_leaves_no_run_folder_and_a_file_is_no_run_folder(tmp_path):
+    """Bad input (forcing that does not cover 200 h) into a folder that did not exist leaves
+    no empty folder behind; --out naming a file is an InputError naming it. Both fail before
+    any cluster is contacted."""
+    from forecast.errors import InputError
+
+    scene, settings = load_ensemble_scene(SCENE, ["duration_hours=200", "ensemble.members=2"])
+    with pytest.raises(InputError, match="does not cover the run"):
+        run_ensemble(scene, settings, tmp_path / "runs" / "new")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "a-file").write_text("not a folder")
+    with pytest.raises(InputError, match="a-file: cannot be the run folder"):
+        run_ensemble(scene, settings, tmp_path / "a-file")
+
+
 def _refused():
     from forecast.ensemble.member import MemberFailure
 
