@@ -35,7 +35,8 @@ class Metrics:
             "icedrift_run_duration_seconds", "Wall time of finished runs, by outcome.", ["status"],
             buckets=(1, 5, 15, 30, 60, 120, 300, 600, 1800, 3600, 7200, 21600), registry=self.registry)
         self.run_failures = Counter(
-            "icedrift_run_failures", "Runs that failed, by reason (error, crash, timeout).", ["reason"],
+            "icedrift_run_failures", "Runs that failed, by reason (error, crash, timeout, cluster); error includes "
+            "schedule firings whose scene could not run.", ["reason"],
             registry=self.registry)
         self.runs_started = Counter("icedrift_runs_started", "Worker processes started.", registry=self.registry)
         self.schedule_fires = Counter("icedrift_schedule_fires", "Cron schedule firings.", ["schedule"],

@@ -142,8 +142,13 @@ class Scheduler:
             s.execute(update(Schedule).where(Schedule.name == name).values(last_job=job.id))
             s.commit()
         self.metrics.schedule_fires.labels(name).inc()
-        log.info("schedule fired for %s", fire_time.isoformat(),
-                 extra={"schedule": name, "forecast_id": job.id, "status": job.status if created else "existing"})
+        extra = {"schedule": name, "forecast_id": job.id, "status": job.status if created else "existing"}
+        if problem is not None:
+            # a forecast that failed without a worker: counted and logged as a run's error is
+            self.metrics.run_failures.labels("error").inc()
+            log.warning("schedule fired for %s; the forecast failed: %s", fire_time.isoformat(), problem, extra=extra)
+        else:
+            log.info("schedule fired for %s", fire_time.isoformat(), extra=extra)
         return job.id
 
     def cleanup(self) -> list[str]:

@@ -99,16 +99,24 @@ def test_fires_once_across_restart(setup):
     engine2.dispose()
 
 
-def test_bad_scene_at_fire_time_recorded_as_failed(setup):
+def test_bad_scene_at_fire_time_recorded_as_failed(setup, caplog):
     sched, sf, engine = _scheduler(setup)
     with sf() as s:
         s.add(Schedule(name="broken", cron="0 * * * *", scene=scene(forcing={"atmosphere": "missing.nc"}),
                        created=dt.datetime(2026, 3, 1, tzinfo=UTC)))
         s.commit()
-    fired = sched.tick(dt.datetime(2026, 3, 1, 1, 0, 1, tzinfo=UTC))
+    with caplog.at_level("INFO", logger="icedrift.scheduler"):
+        fired = sched.tick(dt.datetime(2026, 3, 1, 1, 0, 1, tzinfo=UTC))
     job = jobs.get(sf, fired[0])
     assert job.status == "failed" and "missing.nc" in job.error
     assert str(setup.data_dir) not in job.error  # server paths are not shown
+    # an operator's failure alert and log see it as they see a run that failed with an error
+    sample = sched.metrics.registry.get_sample_value
+    assert sample("icedrift_run_failures_total", {"reason": "error"}) == 1.0
+    assert sample("icedrift_schedule_fires_total", {"schedule": "broken"}) == 1.0
+    [record] = [r for r in caplog.records if r.name == "icedrift.scheduler"]
+    assert record.levelname == "WARNING" and "the forecast failed" in record.getMessage()
+    assert "missing.nc" in record.getMessage()
     engine.dispose()
 
 
