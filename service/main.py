@@ -133,4 +133,35 @@ def serve(host: str = "127.0.0.1", port: int = 8000) -> None:
     settings = load_settings()
     logs.configure(settings.log_level)
     app = create_app(settings)
+    open_state(settings)
     uvicorn.run(app, host=host, port=port, log_config=None, access_log=False)
+
+
+def open_state(settings: Settings) -> None:
+    """Make the state folders and open the job store once before the server starts, so
+    that a folder that cannot be made or a database that cannot be opened stops
+    ``icedrift serve`` with a message naming the variable, not a traceback from the
+    server's start-up. The password of the URL is never shown."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    settings.prepare()
+    url = make_url(settings.database_url)
+    try:
+        engine = make_engine(settings.database_url)
+    except (SQLAlchemyError, ImportError) as exc:
+        raise UserError(f"ICEDRIFT_DATABASE_URL: cannot use {url.render_as_string(hide_password=True)}: "
+                        f"{_reason(exc, url.password)}") from None
+    try:
+        init_db(engine)
+    except SQLAlchemyError as exc:
+        raise UserError(f"ICEDRIFT_DATABASE_URL: cannot open the database "
+                        f"{url.render_as_string(hide_password=True)}: {_reason(exc, url.password)}") from None
+    finally:
+        engine.dispose()
+
+
+def _reason(exc: BaseException, password: str | None) -> str:
+    """The driver's first line of ``exc`` (not SQLAlchemy's SQL and link), without the password."""
+    lines = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+    text = lines[0] if lines else type(exc).__name__
+    return text.replace(password, "***") if password else text

@@ -75,6 +75,22 @@ class Settings(BaseSettings):
             return None
         return value
 
+    @field_validator("database_url")
+    @classmethod
+    def _database_url(cls, value: str | None) -> str | None:
+        from sqlalchemy.engine import make_url
+        from sqlalchemy.exc import ArgumentError
+
+        if not value:
+            return None
+        try:
+            make_url(value)
+        except ArgumentError:
+            # the value itself is not repeated: it may hold a password
+            raise ValueError("not a database URL; expected for example sqlite:///PATH or "
+                             "postgresql+psycopg://user:password@host:5432/icedrift") from None
+        return value
+
     @model_validator(mode="after")
     def _fill_paths(self) -> "Settings":
         self.data_dir = self.data_dir.expanduser().resolve()
@@ -85,9 +101,15 @@ class Settings(BaseSettings):
         return self
 
     def prepare(self) -> None:
-        """Create the state and run folders (the data folder must exist already)."""
-        self.state_dir.mkdir(parents=True, exist_ok=True)
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        """Create the state and run folders (the data folder must exist already); a folder
+        that cannot be made is a UserError naming its variable."""
+        from forecast.errors import UserError
+
+        for variable, folder in (("ICEDRIFT_STATE_DIR", self.state_dir), ("ICEDRIFT_RUNS_DIR", self.runs_dir)):
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UserError(f"{variable}: cannot create '{folder}': {exc.strerror or exc}") from None
 
 
 @lru_cache(maxsize=1)

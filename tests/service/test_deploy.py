@@ -67,6 +67,28 @@ def test_serve_refuses_bad_setting_naming_it(tmp_path):
     assert "hush-hush-1" not in done.stderr
 
 
+@pytest.mark.parametrize("setting, named", [
+    ({"ICEDRIFT_DATABASE_URL": "not a url"}, "ICEDRIFT_DATABASE_URL: not a database URL"),
+    ({"ICEDRIFT_DATABASE_URL": "sqlite:///{tmp}/no-folder/icedrift.db"}, "ICEDRIFT_DATABASE_URL: cannot open"),
+    ({"ICEDRIFT_DATABASE_URL": "postgresql+psycopg://icedrift:hush-hush-2@127.0.0.1:1/icedrift"},
+     "ICEDRIFT_DATABASE_URL: cannot"),
+    ({"ICEDRIFT_STATE_DIR": "{tmp}/a-file/state"}, "ICEDRIFT_STATE_DIR: cannot create"),
+    ({"ICEDRIFT_RUNS_DIR": "{tmp}/a-file/runs"}, "ICEDRIFT_RUNS_DIR: cannot create"),
+])
+def test_serve_refuses_unusable_state_naming_it(tmp_path, setting, named):
+    """A job store or state folder the service cannot open stops it with one line naming the
+    variable (it was a traceback from the server's start-up, exit 1 or 3); a password in the
+    URL is not shown."""
+    (tmp_path / "a-file").write_text("not a folder")
+    env = {"ICEDRIFT_DATA_DIR": str(tmp_path), "ICEDRIFT_STATE_DIR": str(tmp_path / "state"), "PATH": "/usr/bin:/bin",
+           **{key: value.format(tmp=tmp_path) for key, value in setting.items()}}
+    done = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--port", "1"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith(f"icedrift: error: {named}"), done.stderr
+    assert "hush-hush-2" not in done.stderr
+
+
 def _icedrift_help(args: list[str]) -> None:
     """The icedrift subcommand named by ``args`` exists and takes these options."""
     command = args[0]
