@@ -43,14 +43,23 @@ class Domain(_Section):
         250.0, gt=10.0, le=10000.0,
         description="Cell size of the land raster the solver uses for the coast, m.")
 
+    @field_validator("bbox", mode="before")
+    @classmethod
+    def _bbox_four_numbers(cls, bbox):
+        # the tuple's own error for three numbers is "key 'domain.bbox.3': required key is missing"
+        if isinstance(bbox, (list, tuple)) and len(bbox) != 4:
+            raise ValueError(f"needs four numbers (lon_min, lat_min, lon_max, lat_max), not {len(bbox)}")
+        return bbox
+
     @field_validator("bbox")
     @classmethod
     def _bbox_ordered(cls, bbox):
+        # the error names the key and shows the value given (forecast.scene._scene_error)
         lon_min, lat_min, lon_max, lat_max = bbox
         if not (-180.0 <= lon_min < lon_max <= 360.0):
-            raise ValueError(f"longitudes must satisfy -180 <= lon_min < lon_max <= 360, got {bbox}")
+            raise ValueError("longitudes must satisfy -180 <= lon_min < lon_max <= 360")
         if not (-90.0 <= lat_min < lat_max <= 90.0):
-            raise ValueError(f"latitudes must satisfy -90 <= lat_min < lat_max <= 90, got {bbox}")
+            raise ValueError("latitudes must satisfy -90 <= lat_min < lat_max <= 90")
         if lon_max - lon_min > 60.0 or lat_max - lat_min > 30.0:
             raise ValueError("the box is larger than 60 x 30 degrees; the local projection "
                              "is only accurate for regional scenes")

@@ -91,6 +91,22 @@ def test_bad_scenes_name_the_key(scene_file, override, key_text):
     assert key_text in str(info.value)
 
 
+@pytest.mark.parametrize("bbox, message", [
+    ("[122.0, 40.0, 121.0, 41.0]", "key 'domain.bbox': longitudes must satisfy -180 <= lon_min < lon_max <= 360 "
+                                   "(got [122.0, 40.0, 121.0, 41.0])"),
+    ("[121.0, 40.0, 122.5, 91.0]", "key 'domain.bbox': latitudes must satisfy -90 <= lat_min < lat_max <= 90 "
+                                   "(got [121.0, 40.0, 122.5, 91.0])"),
+    ("[121.0, 40.0, 122.5]", "key 'domain.bbox': needs four numbers (lon_min, lat_min, lon_max, lat_max), not 3 "
+                             "(got [121.0, 40.0, 122.5])"),
+])
+def test_a_bad_bbox_is_named_once_with_its_value(scene_file, bbox, message):
+    """One message, the value shown once (it was shown twice, once as a tuple), and three
+    numbers are not 'domain.bbox.3: required key is missing'."""
+    with pytest.raises(SceneError) as info:
+        load_scene(scene_file, [f"domain.bbox={bbox}"])
+    assert str(info.value) == f"{scene_file}: {message}"
+
+
 def test_missing_required_key_and_bad_toml(scene_file, tmp_path):
     text = MINIMAL.replace('file = "ice.nc"', "")
     bad = tmp_path / "missing.toml"
