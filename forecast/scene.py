@@ -527,17 +527,24 @@ def canonical_json(scene: Scene) -> str:
     return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
+def input_files(scene: Scene) -> list[tuple[str, Path]]:
+    """(key, path) of each input file a scene reads (the land mask file included when it is one)."""
+    files = [("ice.file", scene.ice.file), ("ice.thickness_file", scene.ice.thickness_file),
+             ("forcing.atmosphere", scene.forcing.atmosphere), ("forcing.ocean", scene.forcing.ocean),
+             ("forcing.tides", scene.forcing.tides)]
+    if scene.domain.land not in ("gshhg", "none"):
+        files.append(("domain.land", scene.domain.land))
+    return [(key, Path(p)) for key, p in files if p is not None]
+
+
 def input_paths(scene: Scene) -> list[Path]:
     """The input files a scene reads (land mask file included when it is one)."""
-    paths = [scene.ice.file, scene.ice.thickness_file, scene.forcing.atmosphere,
-             scene.forcing.ocean, scene.forcing.tides]
-    if scene.domain.land not in ("gshhg", "none"):
-        paths.append(scene.domain.land)
-    return [Path(p) for p in paths if p is not None]
+    return [path for _, path in input_files(scene)]
 
 
-def file_digest(path: Path) -> str:
-    """sha256 of a file's content, as hex; InputError names a file that cannot be read."""
+def file_digest(path: Path, key: str | None = None) -> str:
+    """sha256 of a file's content, as hex; InputError names a file that cannot be read, and
+    the scene key that gave it."""
     from forecast.errors import InputError
 
     digest = hashlib.sha256()
@@ -546,12 +553,17 @@ def file_digest(path: Path) -> str:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 digest.update(block)
     except OSError as exc:
-        raise InputError(str(path), f"cannot read: {exc.strerror or exc}") from None
+        problem = f"cannot read: {exc.strerror or exc}"
+        if key is not None:
+            problem += f" (given by {key})"
+        if key == "domain.land":   # a misspelt keyword ("gshhs") is read as a file name
+            problem += '; domain.land is "gshhg", "none" or the path of a NetCDF land mask'
+        raise InputError(str(path), problem) from None
     return digest.hexdigest()
 
 
 def input_digests(scene: Scene) -> dict[str, str]:
-    return {str(p): file_digest(p) for p in input_paths(scene)}
+    return {str(path): file_digest(path, key) for key, path in input_files(scene)}
 
 
 def scene_digest(scene: Scene) -> str:

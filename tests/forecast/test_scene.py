@@ -134,6 +134,23 @@ def test_mapping_equals_toml_and_digest_tracks_inputs(scene_file):
     assert scene_digest(changed) != scene_digest(from_toml)
 
 
+@pytest.mark.parametrize("override, key, hint", [
+    ('forcing.tides="sub/tide.nc"', "forcing.tides", ""),
+    ('ice.thickness_file="cmems.nc"', "ice.thickness_file", ""),
+    ('domain.land="gshhs"', "domain.land", '; domain.land is "gshhg", "none" or the path of a NetCDF land mask'),
+])
+def test_a_missing_input_file_names_the_key_that_gave_it(scene_file, override, key, hint):
+    """A missing file names its path and the scene key, so that a misspelt keyword of
+    domain.land ("gshhs", read as a file name) is recognisable as one."""
+    from forecast.errors import InputError
+
+    scene = load_scene(scene_file, [override])
+    missing = scene_file.parent / override.split('"')[1]
+    with pytest.raises(InputError) as info:
+        scene_digest(scene)
+    assert str(info.value) == f"{missing}: cannot read: No such file or directory (given by {key}){hint}"
+
+
 def test_naive_start_is_utc(scene_file):
     data = json.loads(canonical_json(load_scene(scene_file)))
     data["start"] = "1999-02-08T06:00:00"
