@@ -9,7 +9,7 @@ import json
 import logging
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, HTTPException, Query, Response, status
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response, status
 from fastapi.responses import FileResponse, JSONResponse
 
 from forecast.ensemble.runner import PRODUCT_TYPES as ENSEMBLE_PRODUCTS
@@ -113,12 +113,20 @@ def submit_forecast(scene: Annotated[dict[str, Any], Body(description="A scene, 
                         headers={"Location": f"/v1/forecasts/{job.id}"})
 
 
-@router.get("", response_model=ForecastList)
-def list_forecasts(sf: SessionDep, settings: SettingsDep,
+LIST_PARAMETERS = ("schedule", "status", "limit")
+
+
+@router.get("", response_model=ForecastList, responses={422: {"description": "A bad or unknown query parameter."}})
+def list_forecasts(request: Request, sf: SessionDep, settings: SettingsDep,
                    schedule: Annotated[str | None, Query(max_length=128)] = None,
                    status_: Annotated[ForecastStatus | None, Query(alias="status")] = None,
                    limit: Annotated[int | None, Query(ge=1, le=10_000)] = None) -> ForecastList:
-    """The forecasts, newest first."""
+    """The forecasts, newest first. An unknown query parameter is a 422: a misspelt filter
+    (``?statu=failed``) would otherwise list every forecast as if it had matched."""
+    unknown = sorted(set(request.query_params) - set(LIST_PARAMETERS))
+    if unknown:
+        raise HTTPException(422, detail=f"unknown query parameter {unknown[0]!r}; "
+                                        f"GET /v1/forecasts takes {', '.join(LIST_PARAMETERS)}")
     found = jobs.list_jobs(sf, schedule, status_, min(limit or settings.list_limit, settings.list_limit))
     rows = members.of_jobs(sf, [j.id for j in found if is_ensemble(j.scene)])
     return ForecastList(data=[public(j, rows.get(j.id)) for j in found], count=len(found))

@@ -207,6 +207,9 @@ def test_round_trip_and_identical_submission(client, tmp_path):
     listed = client.get("/v1/forecasts", params={"status": "succeeded"}).json()
     assert forecast_id in [item["id"] for item in listed["data"]] and listed["count"] == len(listed["data"])
     assert all(item["schedule"] is None or item["schedule"] == SCHEDULE for item in listed["data"])
+    # a misspelt filter is refused rather than ignored (it would list every forecast)
+    answer = client.get("/v1/forecasts", params={"statu": "failed"})
+    assert answer.status_code == 422 and "'statu'" in answer.json()["detail"]
 
 
 def test_cancel_running(client, server):
