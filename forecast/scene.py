@@ -156,7 +156,7 @@ class Physics(_Section):
     replacement_pressure: Literal["cice", "hibler"] = Field(
         "cice", description='"cice": P_r = P Delta/max(Delta, Delta_min); "hibler": P_r = P (seed, Hibler 1979).')
     coriolis: bool = Field(True, description="Coriolis term f = 2 Omega sin(lat).")
-    ocean_heat_flux: float = Field(5.0, ge=-50.0, le=500.0, description="F_w, ocean-to-ice heat flux, W/m2.")
+    ocean_heat_flux: float = Field(5.0, ge=0.0, le=500.0, description="F_w, ocean-to-ice heat flux, W/m2.")
 
 
 class Numerics(_Section):

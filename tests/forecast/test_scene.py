@@ -82,6 +82,7 @@ def test_overrides_parse_toml_values(scene_file):
     ("domain.bbox=[122.0, 40.0, 121.0, 41.0]", "key 'domain.bbox'"),
     ("output.products=[\"movie.mp4\"]", "unknown product"),
     ("physics.air_drag=nan", "key 'physics.air_drag'"),
+    ("physics.ocean_heat_flux=-10", "key 'physics.ocean_heat_flux'"),   # the column models need F_w >= 0
     ("platforms.3.width_m=1", "no list item 3"),
     ("platforms.0.lon=125.0", "platforms.0 (JZ20-2) at 125.0, 40.5 lies outside domain.bbox"),
 ])
