@@ -43,19 +43,40 @@ def uniform_forcing(n: int, u_air=0.0, v_air=0.0, u_water=0.0, v_water=0.0,
 
 
 def free_drift_steady(u_air, v_air, thickness, coriolis, air_density=1.3, air_drag=1.2e-3,
-                      water_density=1026.0, water_drag=5.5e-3, ice_density=900.0, u_water=0.0, v_water=0.0):
-    """Analytic steady free drift (PHYSICS.md section 5 case 1) in a current W, without
-    tilt, with A in front of both drags so that it cancels:
-        rho_i h f k x V + rho_w C_w |V - W| (V - W) = rho_a C_a |U_a| U_a.
-    With D = V - W in complex form, (i a + b s) D = T - i a W, a = rho_i h f, b = rho_w C_w,
-    s = |D|, so |i a + b s| s = |T - i a W| and
-    s^2 = (-a^2 + sqrt(a^4 + 4 b^2 |T - i a W|^2)) / (2 b^2)  (W = 0: still water)."""
+                      water_density=1026.0, water_drag=5.5e-3, ice_density=900.0, u_water=0.0, v_water=0.0,
+                      water_turning_angle_deg=0.0, tilt_from_currents=False):
+    """Analytic steady free drift (PHYSICS.md section 5 case 1) in a current W, with A in
+    front of both drags so that it cancels, and the water stress turned by R(theta_w):
+        rho_i h f k x V + rho_w C_w |V - W| R(theta_w) (V - W) = rho_a C_a |U_a| U_a + M tilt.
+    Without tilt M tilt = 0; with tilt "from currents" (steady W) it is rho_i h f k x W.
+    With D = V - W in complex form, (i a + b s e^{i theta}) D = L, a = rho_i h f,
+    b = rho_w C_w, s = |D|, L = T - i a W without tilt and L = T with it, so s solves
+        s^2 |i a + b s e^{i theta}|^2 = b^2 s^4 + 2 a b sin(theta) s^3 + a^2 s^2 = |L|^2,
+    whose left side increases with s for |theta| < 70 degrees (one positive root). At
+    theta = 0: s^2 = (-a^2 + sqrt(a^4 + 4 b^2 |L|^2)) / (2 b^2); otherwise the root of the
+    quartic (numpy.roots), polished by Newton steps."""
     wind = np.asarray(u_air) + 1j * np.asarray(v_air)
     water = np.asarray(u_water) + 1j * np.asarray(v_water)
     stress = air_density * air_drag * np.abs(wind) * wind
     a = ice_density * np.asarray(thickness) * np.asarray(coriolis)
     b = water_density * water_drag
-    load = stress - 1j * a * water
-    speed_sq = (-a ** 2 + np.sqrt(a ** 4 + 4 * b ** 2 * np.abs(load) ** 2)) / (2 * b ** 2)
-    velocity = water + load / (1j * a + b * np.sqrt(speed_sq))
+    load = stress if tilt_from_currents else stress - 1j * a * water
+    theta = np.radians(water_turning_angle_deg)
+    if theta == 0.0:
+        speed = np.sqrt((-a ** 2 + np.sqrt(a ** 4 + 4 * b ** 2 * np.abs(load) ** 2)) / (2 * b ** 2))
+    else:
+        a_all, load_all = np.broadcast_arrays(a, np.abs(load))
+        speed = np.empty(a_all.shape)
+        for i in np.ndindex(a_all.shape):
+            ai, li = float(a_all[i]), float(load_all[i])
+            roots = np.roots([b * b, 2 * ai * b * np.sin(theta), ai * ai, 0.0, -li * li])
+            s = max(r.real for r in roots if abs(r.imag) <= 1e-9 * abs(r) and r.real >= 0.0)
+            for _ in range(3):
+                value = b * b * s ** 4 + 2 * ai * b * np.sin(theta) * s ** 3 + ai * ai * s * s - li * li
+                slope = 4 * b * b * s ** 3 + 6 * ai * b * np.sin(theta) * s * s + 2 * ai * ai * s
+                if slope > 0.0:
+                    s -= value / slope
+            speed[i] = s
+    turn = np.exp(1j * theta) if theta != 0.0 else 1.0
+    velocity = water + load / (1j * a + b * speed * turn)
     return velocity.real, velocity.imag
