@@ -1,7 +1,8 @@
 """Verification of the column thermodynamics (shared PHYSICS.md sections 4 and 5.6).
 
-Cases: the Stefan limit, growth in still air between Zubov's and Stefan's curves, warm
-sunny days, and the energy/mass budget. The same functions back tests/solver/test_thermo*.
+Cases: the Stefan limit, growth in still air between Zubov's and Lebedev's curves and
+Stefan's, warm sunny days, and the energy/mass budget. The same functions back
+tests/solver/test_thermo*.
 """
 from __future__ import annotations
 
@@ -67,6 +68,14 @@ def zubov_thickness(initial, air_temperature, seconds, params: ThermoParams):
     return (-50.0 + np.sqrt(2500.0 + 32.0 * degree_days)) / 200.0
 
 
+def lebedev_thickness(initial, air_temperature, seconds, params: ThermoParams):
+    """Lebedev's h = 1.33 FDD^0.58 (h cm, FDD degC days below T_f; shared PHYSICS.md 4),
+    started from the freezing-degree days that give the initial thickness (returns m)."""
+    degree_days = (100.0 * initial / 1.33) ** (1.0 / 0.58)
+    degree_days = degree_days + (params.freezing_point - air_temperature) * seconds / 86400.0
+    return 1.33 * degree_days ** 0.58 / 100.0
+
+
 def run_columns(model: str, params: ThermoParams, state: ParticleState, forcing_at, dt: float,
                 steps: int):
     """Step ``steps`` times; forcing_at(step) gives the forcing. Returns the diagnostics."""
@@ -89,7 +98,10 @@ def stefan_limit(model: str, days: float = 30.0, dt: float = 600.0, initial=0.02
 def still_air_growth(model: str, hours: float = 96.0, dt: float = 600.0, initial=0.10,
                      air_temperature=-10.0):
     """Full surface balance, no wind, no sun, no ocean heat, clear-sky longwave
-    (Koenig-Langlo and Augstein 1994 with C = 0): (model, Zubov, Stefan) thickness in m."""
+    (Koenig-Langlo and Augstein 1994 with C = 0): (model, Zubov, Lebedev, Stefan)
+    thickness in m. Zubov's and Lebedev's empirical curves, fitted to observed growth
+    under snow and weather, bound snow-free growth from below; Stefan's law, with the
+    surface at the air temperature, bounds it from above."""
     params = ThermoParams(ocean_heat_flux=0.0)
     state = column_state(1, initial, 1.0)
     forcing = uniform_forcing(1, air_temperature, wind_speed=0.0, shortwave=0.0, cloud=0.0)
@@ -97,6 +109,7 @@ def still_air_growth(model: str, hours: float = 96.0, dt: float = 600.0, initial
     run_columns(model, params, state, lambda i: forcing, dt, steps)
     seconds = steps * dt
     return (float(state.floe_thickness[0]), float(zubov_thickness(initial, air_temperature, seconds, params)),
+            float(lebedev_thickness(initial, air_temperature, seconds, params)),
             float(stefan_thickness(initial, air_temperature, seconds, params)))
 
 
@@ -179,12 +192,14 @@ def still_air_case(quick: bool) -> list[CaseResult]:
     dt = 1800.0 if quick else 600.0
     results = []
     for model in THERMO_MODELS:
-        thickness, zubov, stefan = still_air_growth(model, dt=dt)
-        position = (thickness - zubov) / (stefan - zubov)
+        thickness, zubov, lebedev, stefan = still_air_growth(model, dt=dt)
+        lower = max(zubov, lebedev)
+        position = (thickness - lower) / (stefan - lower)
         results.append(CaseResult.check(
-            "thermo-still-air", f"{model}: |position - 0.5| between Zubov (0) and Stefan (1), 96 h at -10 C",
-            position - 0.5, 0.5, f"model {thickness:.4f} m, Zubov {zubov:.4f} m, Stefan {stefan:.4f} m, "
-            f"position {position:.3f}"))
+            "thermo-still-air", f"{model}: |position - 0.5| between the higher of Zubov and Lebedev (0) "
+            "and Stefan (1), 96 h at -10 C",
+            position - 0.5, 0.5, f"model {thickness:.4f} m, Zubov {zubov:.4f} m, Lebedev {lebedev:.4f} m, "
+            f"Stefan {stefan:.4f} m, position {position:.3f}"))
     return results
 
 

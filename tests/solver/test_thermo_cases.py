@@ -34,9 +34,10 @@ def test_multi_layer_heat_capacity_slows_growth_as_neumann_says():
 
 
 @pytest.mark.parametrize("model", sorted(THERMO_MODELS))
-def test_still_air_growth_between_zubov_and_stefan(model):
-    thickness, zubov, stefan = cases.still_air_growth(model)
+def test_still_air_growth_between_zubov_lebedev_and_stefan(model):
+    thickness, zubov, lebedev, stefan = cases.still_air_growth(model)
     assert zubov < thickness < stefan
+    assert lebedev < thickness
 
 
 @pytest.mark.parametrize("model", sorted(THERMO_MODELS))
@@ -65,7 +66,7 @@ def test_registered_cases_pass_quick():
         assert results and all(r.passed for r in results), [r for r in results if not r.passed]
 
 
-def test_zubov_and_stefan_curves_match_their_formulae():
+def test_zubov_lebedev_and_stefan_curves_match_their_formulae():
     params = ThermoParams()
     # Stefan from zero thickness: sqrt(2 k_i / (rho_i L) * 86400 s) = 3.416 cm (C day)^-1/2
     # with k_i = 2.03 (PHYSICS.md rounds it to 3.38, which k_i = 2.0 would give); 1e-5 m
@@ -74,3 +75,10 @@ def test_zubov_and_stefan_curves_match_their_formulae():
     # Zubov from 0 with 100 degree days: H^2 + 50 H = 800 -> H = 13.72 cm.
     zubov = cases.zubov_thickness(0.0, params.freezing_point - 100.0, 86400.0, params)
     assert zubov == pytest.approx((-50 + np.sqrt(2500 + 3200)) / 200.0, rel=1e-12)
+    # Lebedev from 0 with 100 degree days: h = 1.33 * 100^0.58 = 1.33 * 14.4544 = 19.224 cm
+    # (1e-5 m is the rounding of the quoted figures)
+    lebedev = cases.lebedev_thickness(0.0, params.freezing_point - 100.0, 86400.0, params)
+    assert lebedev == pytest.approx(0.19224, abs=1e-5)
+    # started from a thickness, the curve continues from the degree days that give it
+    assert cases.lebedev_thickness(lebedev, params.freezing_point, 86400.0, params) == pytest.approx(lebedev,
+                                                                                                        rel=1e-12)
