@@ -69,8 +69,8 @@ def test_registered_cases_pass_quick():
 def test_zubov_lebedev_and_stefan_curves_match_their_formulae():
     params = ThermoParams()
     # Stefan from zero thickness: sqrt(2 k_i / (rho_i L) * 86400 s) = 3.416 cm (C day)^-1/2
-    # with k_i = 2.03 (PHYSICS.md rounds it to 3.38, which k_i = 2.0 would give); 1e-5 m
-    # is the rounding of the quoted 3.416.
+    # with k_i = 2.03 and rho_i = 900 (PHYSICS.md quotes 3.38, which rho_i = 917 gives; k_i = 2.0
+    # gives 3.39); 1e-5 m is the rounding of the quoted 3.416.
     assert cases.stefan_thickness(0.0, params.freezing_point - 1.0, 86400.0, params) == pytest.approx(0.03416, abs=1e-5)
     # Zubov from 0 with 100 degree days: H^2 + 50 H = 800 -> H = 13.72 cm.
     zubov = cases.zubov_thickness(0.0, params.freezing_point - 100.0, 86400.0, params)
