@@ -145,7 +145,10 @@ class Physics(_Section):
         "from-currents", description="Sea-surface tilt term: from the current balance, from an SSH field, or off.")
     air_drag: float = Field(1.2e-3, gt=0.0, le=0.01, description="C_a, air-ice drag coefficient, 1.")
     water_drag: float = Field(5.5e-3, gt=0.0, le=0.05, description="C_w, ice-water drag coefficient, 1.")
-    water_turning_angle_deg: float = Field(0.0, ge=-45.0, le=45.0, description="theta_w, water turning angle, degrees.")
+    water_turning_angle_deg: float = Field(
+        0.0, ge=-45.0, le=45.0,
+        description="theta_w, water turning angle, degrees, as in the northern hemisphere (positive "
+                    "anticlockwise); a box south of the equator applies -theta_w, its mirror, as CICE does.")
     air_density: float = Field(1.3, gt=0.5, le=2.0, description="rho_a, kg/m3.")
     water_density: float = Field(1026.0, gt=900.0, le=1100.0, description="rho_w, kg/m3.")
     ice_density: float = Field(900.0, gt=700.0, le=1000.0, description="rho_i, kg/m3.")
@@ -378,6 +381,13 @@ class Scene(_Section):
             if abs(steps - round(steps)) > 1e-6:
                 raise ValueError(f"{key} = {hours} h is not a whole number of dynamics steps "
                                  f"(dt_dynamics = {num.dt_dynamics} s)")
+        theta, lat_min, lat_max = self.physics.water_turning_angle_deg, self.domain.bbox[1], self.domain.bbox[3]
+        if theta != 0.0 and lat_min < 0.0 < lat_max:
+            # f changes sign across the equator, and with it the sense of the Ekman turning;
+            # the solver applies one angle per run (applied_turning_angle)
+            raise ValueError(f"physics.water_turning_angle_deg = {theta} in a box across the equator (domain.bbox "
+                             f"latitudes {lat_min} to {lat_max}): the turning changes sense there; give 0, or a box "
+                             "in one hemisphere")
         names = [p.name for p in self.platforms]
         if len(set(names)) != len(names):
             raise ValueError(f"platform names must be unique, got {names}")
@@ -393,6 +403,16 @@ class Scene(_Section):
         from datetime import timedelta
 
         return self.start + timedelta(hours=self.duration_hours)
+
+
+def applied_turning_angle(scene: Scene) -> float:
+    """The water turning angle the solver applies, degrees. The scene's theta_w is given as in
+    the northern hemisphere, where the water stress turns anticlockwise (PHYSICS.md section 2);
+    south of the equator the turning is clockwise, so a box in the southern hemisphere applies
+    -theta_w (CICE flips the sign of sin(theta_w) with the latitude). A box across the equator
+    with theta_w != 0 is refused by the scene's validation."""
+    theta = scene.physics.water_turning_angle_deg
+    return -theta if theta != 0.0 and scene.domain.bbox[3] <= 0.0 else theta
 
 
 # ---------------------------------------------------------------- loading

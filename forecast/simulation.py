@@ -675,6 +675,7 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     registry and solver.thermo; a setting the solver refuses is a SceneError naming it.
     """
     from forecast.errors import SceneError
+    from forecast.scene import applied_turning_angle
     from solver.errors import SolverError
     from solver.model import DynamicsModel
     from solver.params import IceParams
@@ -686,7 +687,7 @@ def build_model(scene, inputs, state: ParticleState) -> ForecastModel:
     try:
         params = IceParams(
             ice_density=phys.ice_density, air_density=phys.air_density, water_density=phys.water_density,
-            air_drag=phys.air_drag, water_drag=phys.water_drag, water_turning_angle_deg=phys.water_turning_angle_deg,
+            air_drag=phys.air_drag, water_drag=phys.water_drag, water_turning_angle_deg=applied_turning_angle(scene),
             ice_strength=phys.ice_strength, strength_concentration_exponent=phys.strength_concentration_exponent,
             ellipse_ratio=phys.ellipse_ratio, delta_min=phys.minimum_deformation,
             replacement_pressure=phys.replacement_pressure, tilt=phys.tilt,

@@ -40,6 +40,8 @@ def parallel_record() -> dict:
 
 def physics_record(scene, inputs, book) -> dict[str, dict]:
     """Each physics term: ran (with how) or skipped (with why)."""
+    from forecast.scene import applied_turning_angle
+
     phys, num = scene.physics, scene.numerics
     has_water = scene.forcing.ocean is not None or scene.forcing.tides is not None
 
@@ -52,7 +54,9 @@ def physics_record(scene, inputs, book) -> dict[str, dict]:
     record = {
         "coriolis": ran("f = 2 Omega sin(lat) per particle") if phys.coriolis else skipped("physics.coriolis = false"),
         "air_stress": ran(f"quadratic drag, C_a = {phys.air_drag}, rho_a = {phys.air_density}"),
-        "water_stress": ran(f"quadratic drag, C_w = {phys.water_drag}, theta_w = {phys.water_turning_angle_deg} deg"
+        "water_stress": ran(f"quadratic drag, C_w = {phys.water_drag}, theta_w = {applied_turning_angle(scene)} deg"
+                            + (" (the scene's angle mirrored: southern hemisphere)"
+                               if applied_turning_angle(scene) != phys.water_turning_angle_deg else "")
                             + ("" if has_water else "; still water (no forcing.ocean or forcing.tides)")),
         "sea_surface_tilt": (skipped("physics.tilt = none") if phys.tilt == "none" else
                              ran("from currents: dU_w/dt + f k x U_w" if phys.tilt == "from-currents"

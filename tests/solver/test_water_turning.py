@@ -16,6 +16,7 @@ import numba
 import numpy as np
 import pytest
 
+from forecast.errors import SceneError
 from forecast.verify.dynamics_common import free_drift_steady, isolated_particles, uniform_forcing
 from solver.model import DynamicsModel
 from solver.params import IceParams
@@ -95,3 +96,55 @@ def test_the_analytic_drift_turns_to_the_right_of_the_wind_in_still_water():
     # closed forms evaluated in another order: rounding only
     assert math.degrees(math.atan2(ve, ue)) == pytest.approx(-25.0, abs=1e-9)
     assert math.hypot(ue, ve) == pytest.approx(10.0 * math.sqrt(1.3 * 1.2e-3 / (1026.0 * 5.5e-3)), rel=1e-12)
+
+
+SOUTH_SCENE = {"name": "mirror", "start": "2026-07-01T00:00:00Z", "duration_hours": 6,
+               "domain": {"bbox": [160.0, -78.0, 170.0, -70.0]}, "ice": {"file": "ice.nc"},
+               "forcing": {"atmosphere": "atmosphere.nc"}}
+
+
+def _scene(bbox, theta_deg):
+    from pathlib import Path
+
+    from forecast.scene import scene_from_mapping
+
+    data = {**SOUTH_SCENE, "domain": {"bbox": bbox}, "physics": {"water_turning_angle_deg": theta_deg}}
+    return scene_from_mapping(data, Path("."))
+
+
+def test_the_southern_hemisphere_drift_is_the_mirror_of_the_northern():
+    """Mirroring a scene in the equator (lat -> -lat, v -> -v for wind and current) must
+    mirror its drift: f changes sign, and so does the sense of the Ekman turning. The scene's
+    theta_w is given as in the north; the angle the product hands the solver for a southern
+    box (applied_turning_angle) must make the southern run the mirror image of the northern."""
+    from forecast.scene import applied_turning_angle
+
+    theta = 25.0
+    north = applied_turning_angle(_scene([160.0, 70.0, 170.0, 78.0], theta))
+    south = applied_turning_angle(_scene([160.0, -78.0, 170.0, -70.0], theta))
+    assert north == theta and south == -theta, (north, south)
+
+    def steady(latitudes, v_sign, theta_deg):
+        params = IceParams(water_turning_angle_deg=theta_deg)
+        state = isolated_particles(latitudes.size, THICKNESS, 0.8, 2000.0, latitudes)
+        model = DynamicsModel(params, make_rheology("free-drift"))
+        model.initialise(state)
+        forcing = uniform_forcing(state.n, u_air=U_AIR, v_air=v_sign * V_AIR, u_water=U_WATER,
+                                  v_water=v_sign * V_WATER)
+        for _ in range(288):      # 2 days at 600 s, as _steady_run (drag time 320-490 s)
+            model.step(state, forcing, 600.0)
+        return state.u.copy(), state.v.copy()
+
+    u_n, v_n = steady(np.array([0.0, 40.0, 60.0, 75.0]), 1.0, north)
+    u_s, v_s = steady(-np.array([0.0, 40.0, 60.0, 75.0]), -1.0, south)
+    # the two runs are exact mirrors in exact arithmetic; what is left is the damped
+    # transient (hundreds of e-folds) and rounding. The scene's angle applied unchanged in
+    # the south turns V - U_w by 2 theta_w = 50 degrees from the mirror (tens of per cent).
+    scale = np.hypot(u_n - U_WATER, v_n - V_WATER)
+    assert np.max(np.hypot(u_s - u_n, v_s + v_n) / scale) < 1e-9
+
+
+def test_a_turning_angle_across_the_equator_is_refused():
+    with pytest.raises(SceneError, match="water_turning_angle_deg = 25.0 in a box across the equator"):
+        _scene([160.0, -5.0, 170.0, 5.0], 25.0)
+    assert _scene([160.0, -5.0, 170.0, 5.0], 0.0).physics.water_turning_angle_deg == 0.0
