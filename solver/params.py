@@ -21,7 +21,7 @@ class IceParams:
     water_density: rho_w, kg/m3 (1026).
     air_drag: C_a, 1, 10-m wind (1.2e-3).
     water_drag: C_w, 1 (5.5e-3); 0 switches ocean drag off (inertial-oscillation case).
-    water_turning_angle_deg: theta_w, degrees, rotation R(theta_w) of the water stress (0).
+    water_turning_angle_deg: theta_w, degrees, rotation R(theta_w) of the water stress (0), within +-60.
     ice_strength: P0 (seed) or P*, N/m2 per m of mean thickness (1.0e4).
     strength_concentration_exponent: C in P = P0 hbar exp(-C (1 - A)) (20).
     ellipse_ratio: e, ratio of the yield-ellipse axes (2).
@@ -62,9 +62,13 @@ class IceParams:
             value = getattr(self, name)
             if not value >= 0.0:
                 raise ValueError(f"IceParams.{name} must be >= 0, got {value!r}")
-        if not -90.0 <= self.water_turning_angle_deg <= 90.0:
+        # the steady drift speed s solves b^2 s^4 + 2 a b sin(theta) s^3 + a^2 s^2 = |L|^2, whose
+        # left side rises with s (one solution, which the implicit updates converge to) only
+        # while sin(theta) > -sqrt(8)/3, i.e. theta > -70.5 degrees; 60 leaves a margin, and
+        # observed Ekman turning angles are 0-45 degrees (the scene's bounds)
+        if not -60.0 <= self.water_turning_angle_deg <= 60.0:
             raise ValueError(
-                f"IceParams.water_turning_angle_deg must be within [-90, 90], got {self.water_turning_angle_deg!r}")
+                f"IceParams.water_turning_angle_deg must be within [-60, 60], got {self.water_turning_angle_deg!r}")
         if self.replacement_pressure not in REPLACEMENT_PRESSURES:
             raise ValueError(f"IceParams.replacement_pressure must be one of {REPLACEMENT_PRESSURES}, "
                              f"got {self.replacement_pressure!r}")

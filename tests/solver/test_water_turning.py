@@ -148,3 +148,11 @@ def test_a_turning_angle_across_the_equator_is_refused():
     with pytest.raises(SceneError, match="water_turning_angle_deg = 25.0 in a box across the equator"):
         _scene([160.0, -5.0, 170.0, 5.0], 25.0)
     assert _scene([160.0, -5.0, 170.0, 5.0], 0.0).physics.water_turning_angle_deg == 0.0
+
+
+def test_the_solver_refuses_a_turning_angle_without_a_unique_drift():
+    """Below theta_w = -70.5 degrees the steady-drift equation has several roots; the solver
+    takes +-60 at most (solver.params), the scene +-45."""
+    with pytest.raises(ValueError, match="water_turning_angle_deg must be within"):
+        IceParams(water_turning_angle_deg=-75.0)
+    assert IceParams(water_turning_angle_deg=-60.0).water_turning_angle_deg == -60.0
