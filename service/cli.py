@@ -94,6 +94,8 @@ def verify(
     case: Annotated[Optional[list[str]], typer.Option("--case", help="Run only these cases.")] = None,
 ):
     """Run the verification cases and print error against tolerance."""
+    from rich.markup import escape
+
     from forecast.verify import discover, run_all
 
     unknown = sorted(set(case or ()) - set(discover()))
@@ -106,11 +108,16 @@ def verify(
     for col in ("case", "quantity", "measured", "tolerance", "result"):
         table.add_column(col)
     for r in results:
-        table.add_row(r.case, r.quantity, f"{r.measured:.3g}", f"{r.tolerance:.3g}",
+        table.add_row(escape(r.case), escape(r.quantity), f"{r.measured:.3g}", f"{r.tolerance:.3g}",
                       "[green]pass[/green]" if r.passed else "[red]FAIL[/red]")
     out.print(table)
     failed = [r for r in results if not r.passed]
-    out.print(f"{len(results) - len(failed)} passed, {len(failed)} failed")
+    for r in failed:   # one unwrapped line each: the table wraps long quantities
+        out.print(f"FAIL {r.case}: {r.quantity} (measured {r.measured:.3g}, tolerance {r.tolerance:.3g})",
+                  markup=False, highlight=False, soft_wrap=True)
+    names = ", ".join(dict.fromkeys(r.case for r in failed))
+    out.print(f"{len(results) - len(failed)} passed, {len(failed)} failed" + (f": {names}" if failed else ""),
+              markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(1 if failed or not results else 0)
 
 

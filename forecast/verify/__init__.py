@@ -50,10 +50,15 @@ def discover() -> dict[str, CaseFn]:
 
 
 def run_all(quick: bool = False, names: list[str] | None = None) -> list[CaseResult]:
+    """The results of every case (or of ``names``). A case that raises is one failed
+    result naming the exception, and the cases after it still run."""
     cases = discover()
     out: list[CaseResult] = []
     for name in sorted(cases):
         if names and name not in names:
             continue
-        out.extend(cases[name](quick))
+        try:
+            out.extend(cases[name](quick))
+        except Exception as exc:  # noqa: BLE001 - an unstable or broken case is a failed verification
+            out.append(CaseResult(name, f"raised {type(exc).__name__}: {exc}", float("nan"), float("nan"), False))
     return out

@@ -48,6 +48,30 @@ def test_verify_quick_case_prints_its_table_and_passes():
     assert " 0 failed" in res.stdout
 
 
+def test_a_verification_case_that_raises_fails_naming_it_and_the_rest_still_run():
+    """A case that raises (an unstable kernel, a bug) is a failed result naming the case and
+    the exception, exit 1, no traceback; it was a traceback that named no case and dropped
+    the results of every other case."""
+    script = ("import sys\n"
+              "from forecast.verify import CaseResult, case, discover\n"
+              "from service.cli import main\n"
+              "discover()\n"
+              "@case('aa-raises')\n"
+              "def _raises(quick):\n"
+              "    raise FloatingPointError('speed [m/s] not finite')\n"
+              "@case('ab-passes')\n"
+              "def _passes(quick):\n"
+              "    return [CaseResult.check('ab-passes', 'error', 0.0, 1.0)]\n"
+              "sys.argv = ['icedrift', 'verify', '--quick', '--case', 'aa-raises', '--case', 'ab-passes']\n"
+              "main()\n")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+    assert "FAIL aa-raises: raised FloatingPointError: speed [m/s] not finite" in res.stdout.splitlines()[-2]
+    assert "ab-passes" in res.stdout
+    assert "1 passed, 1 failed: aa-raises" in res.stdout
+
+
 def test_run_with_a_missing_scene_is_exit_2_naming_the_file(tmp_path):
     missing = tmp_path / "nowhere.toml"
     res = icedrift("run", str(missing), "--out", str(tmp_path / "out"))
