@@ -23,7 +23,8 @@ COPY pyproject.toml README.md ./
 COPY solver ./solver
 COPY forecast ./forecast
 COPY service ./service
-RUN pip install . "psycopg[binary]==${PSYCOPG_VERSION}" \
+# the "distributed" extra is dask, which runs the ensemble forecasts (docs/ensemble.md)
+RUN pip install ".[distributed]" "psycopg[binary]==${PSYCOPG_VERSION}" \
  && mkdir -p /data /state \
  && chown icedrift:icedrift /state
 

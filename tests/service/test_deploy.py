@@ -8,6 +8,7 @@ import re
 import shlex
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -107,6 +108,31 @@ def test_dockerfile_entry_command_and_healthcheck():
     assert entry == "icedrift"
     _icedrift_help(cmd)
     assert "/healthz" in re.search(r"^HEALTHCHECK.*(?:\n .*)*", text, re.M).group(0)
+
+
+def _runtime_extras() -> set[str]:
+    """The optional-dependency groups the service needs at run time: all but the tests'
+    (``distributed``: dask, which runs the ensemble forecasts the service accepts)."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    return set(project["optional-dependencies"]) - {"test"}
+
+
+def _installed_extras(pip_line: str) -> set[str]:
+    """The extras of the package itself (``.`` or ``.[a,b]``) in a ``pip install`` line."""
+    specs = [word for word in shlex.split(pip_line) if word == "." or word.startswith(".[")]
+    assert specs, f"no install of the package itself in {pip_line!r}"
+    return {extra.strip() for spec in specs for extra in spec[2:-1].split(",") if spec != "."}
+
+
+def test_image_and_unit_install_the_runtime_extras():
+    """The Dockerfile and the systemd unit's install line install dask with icedrift; without
+    it every ensemble the service accepts fails when its cluster starts."""
+    text = (DEPLOY / "Dockerfile").read_text()
+    run = re.search(r"^RUN pip install (.*)$", text, re.M).group(1).split("&&")[0].rstrip("\\ ")
+    assert _runtime_extras() <= _installed_extras(run), run
+    unit = (DEPLOY / "systemd" / "icedrift.service").read_text()
+    line = re.search(r"/opt/icedrift/bin/pip install ([^);\n]*)", unit).group(1)
+    assert _runtime_extras() <= _installed_extras(line), line
 
 
 def test_systemd_units_run_icedrift():
