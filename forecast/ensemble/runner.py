@@ -361,6 +361,8 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     member's "submitted", "running" once a worker has started it (info: worker; polled
     every second, so a member quicker than that may skip it), then "done" (info: wall_s,
     host) or "failed" (info: error);
+    workers: the embedded LocalCluster's process count, at least 1 (SceneError naming
+    ``--workers`` otherwise, before anything is read or made);
     cancel(): True stops the run (Cancelled); looked at before connecting to the cluster,
     at least every second while the run waits on the cluster (the version check of an
     existing cluster's workers, the scatter, the members: _unless_cancelled, _gather) and
@@ -369,6 +371,8 @@ def run_ensemble(scene, settings, out_dir, scheduler: str | None = None, workers
     from forecast.report.runinfo import software_versions
     from forecast.scene import canonical_json, scene_digest
 
+    if workers is not None and workers < 1:   # 0 would read as "the default", below 0 dask finds no worker
+        raise SceneError("--workers", f"must be at least 1, got {workers}")
     out_dir = Path(out_dir)
     made = make_run_folder(out_dir)
     for name in PRODUCTS:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from forecast.bench import discover as bench_names
 from forecast.verify import discover as case_names
 
@@ -86,6 +88,21 @@ def test_ensemble_with_a_missing_scene_is_exit_2_naming_the_file(tmp_path):
     assert res.returncode == 2
     assert "members.toml" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("workers", ["0", "-1"])
+def test_ensemble_with_fewer_than_one_worker_is_exit_2_naming_the_option(tmp_path, workers):
+    """--workers below 1 is refused naming the option, before any input is read and with no
+    run folder made; 0 ran on the default worker count and -1 was a dask traceback after
+    the ingest (exit 1, "No valid workers found")."""
+    from pathlib import Path
+
+    scene = Path(__file__).resolve().parents[2] / "samples" / "liaodong_1999" / "scene.toml"
+    res = icedrift("ensemble", str(scene), "--out", str(tmp_path / "out"), "--quiet", "--workers", workers,
+                   "--set", "ensemble.members=2", "--set", "duration_hours=1", timeout=300)
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert res.stderr.strip() == f"icedrift: error: key '--workers': must be at least 1, got {workers}"
+    assert not (tmp_path / "out").exists()
 
 
 def test_run_works_without_importing_dask(tmp_path):
