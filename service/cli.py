@@ -140,6 +140,8 @@ def bench(
     except KeyError as exc:
         err.print(f"icedrift: error: {exc.args[0]}", markup=False)
         raise typer.Exit(2)
+    except UserError as exc:
+        _fail(exc)
     for name, vals in res["results"].items():
         table = Table(title=name)
         table.add_column("measure")

@@ -13,6 +13,7 @@ import os
 import platform
 import pkgutil
 import time
+from pathlib import Path
 from typing import Callable
 
 BenchFn = Callable[[bool], dict]
@@ -57,11 +58,28 @@ def machine() -> dict:
     }
 
 
+def check_json_target(out_json: str) -> None:
+    """UserError naming ``--json`` when the file cannot be written: checked before any
+    benchmark runs, since they can take hours and their results would be lost at the end."""
+    from forecast.errors import UserError
+
+    target = Path(out_json)
+    folder = target.parent
+    if target.is_dir():
+        raise UserError(f"--json {out_json}: is a folder, not a file")
+    if not folder.is_dir():
+        raise UserError(f"--json {out_json}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise UserError(f"--json {out_json}: cannot be written (permission denied)")
+
+
 def run(names: list[str] | None, quick: bool, out_json: str | None = None) -> dict:
     benches = discover()
     unknown = [n for n in (names or []) if n not in benches]
     if unknown:
         raise KeyError(f"unknown benchmark(s) {unknown}; known: {sorted(benches)}")
+    if out_json:
+        check_json_target(out_json)
     results = {"machine": machine(), "results": {}}
     for name in sorted(benches):
         if names and name not in names:
@@ -71,6 +89,8 @@ def run(names: list[str] | None, quick: bool, out_json: str | None = None) -> di
         res.setdefault("wall_s", round(time.perf_counter() - t0, 3))
         results["results"][name] = res
     if out_json:
-        with open(out_json, "w") as fh:
+        partial = Path(out_json).with_name(Path(out_json).name + ".part")
+        with open(partial, "w") as fh:
             json.dump(results, fh, indent=2, default=str)
+        os.replace(partial, out_json)
     return results

@@ -1,6 +1,7 @@
 """The ``icedrift`` command line as a user runs it: a real process, exit codes, messages."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -33,6 +34,38 @@ def test_unknown_benchmark_is_exit_2_naming_it():
     res = icedrift("bench", "no-such-bench")
     assert res.returncode == 2
     assert "no-such-bench" in res.stderr
+
+
+def _bench_with_a_marker(marker, *args):
+    """``icedrift bench ARGS`` with a benchmark "zz-marker" registered that creates ``marker``."""
+    script = ("import sys\n"
+              "from pathlib import Path\n"
+              "from forecast.bench import benchmark, discover\n"
+              "from service.cli import main\n"
+              "discover()\n"
+              "@benchmark('zz-marker')\n"
+              "def _marker(quick):\n"
+              f"    Path({str(marker)!r}).write_text('ran')\n"
+              "    return {'value': 1.0}\n"
+              f"sys.argv = ['icedrift', 'bench', 'zz-marker', *{list(args)!r}]\n"
+              "main()\n")
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+
+
+def test_bench_json_that_cannot_be_written_is_exit_2_before_any_benchmark_runs(tmp_path):
+    """--json into a missing folder or onto a folder is refused naming it before the
+    benchmarks run (they can take hours); it was a traceback after they had run, their
+    results lost. A good target gets the JSON, written whole (no .part left)."""
+    marker = tmp_path / "ran"
+    for target, problem in ((tmp_path / "nowhere" / "out.json", "does not exist"), (tmp_path, "is a folder")):
+        res = _bench_with_a_marker(marker, "--json", str(target))
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert res.stderr.startswith(f"icedrift: error: --json {target}: ") and problem in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr and not marker.exists()
+    res = _bench_with_a_marker(marker, "--json", str(tmp_path / "out.json"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert json.loads((tmp_path / "out.json").read_text())["results"]["zz-marker"]["value"] == 1.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json", "ran"]
 
 
 def test_unknown_verification_case_is_exit_2_naming_it():
