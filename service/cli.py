@@ -150,6 +150,9 @@ def bench(
             table.add_row(str(k), f"{v:.4g}" if isinstance(v, float) else str(v))
         out.print(table)
     out.print(res["machine"])
+    for name, error in res["failed"].items():
+        out.print(f"FAIL {name}: {error}", markup=False, highlight=False, soft_wrap=True)
+    raise typer.Exit(1 if res["failed"] else 0)
 
 
 def _single_forecast_without_dask() -> None:

@@ -74,18 +74,25 @@ def check_json_target(out_json: str) -> None:
 
 
 def run(names: list[str] | None, quick: bool, out_json: str | None = None) -> dict:
+    """Run the benchmarks (all, or ``names``): ``{"machine", "results": {name: measurements},
+    "failed": {name: "Error: message"}}``; a benchmark that raises is listed in "failed" and
+    the others still run."""
     benches = discover()
     unknown = [n for n in (names or []) if n not in benches]
     if unknown:
         raise KeyError(f"unknown benchmark(s) {unknown}; known: {sorted(benches)}")
     if out_json:
         check_json_target(out_json)
-    results = {"machine": machine(), "results": {}}
+    results = {"machine": machine(), "results": {}, "failed": {}}
     for name in sorted(benches):
         if names and name not in names:
             continue
         t0 = time.perf_counter()
-        res = benches[name](quick)
+        try:
+            res = benches[name](quick)
+        except Exception as exc:  # noqa: BLE001 - one broken benchmark keeps the others' numbers
+            results["failed"][name] = f"{type(exc).__name__}: {exc}"
+            continue
         res.setdefault("wall_s", round(time.perf_counter() - t0, 3))
         results["results"][name] = res
     if out_json:

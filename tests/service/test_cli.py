@@ -68,6 +68,30 @@ def test_bench_json_that_cannot_be_written_is_exit_2_before_any_benchmark_runs(t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json", "ran"]
 
 
+def test_a_benchmark_that_raises_is_exit_1_naming_it_and_the_others_keep_their_numbers(tmp_path):
+    """A benchmark that raises is named with its error, the others still run and are
+    written, and the command exits 1; it was a traceback that lost every result."""
+    script = ("import sys\n"
+              "from forecast.bench import benchmark, discover\n"
+              "from service.cli import main\n"
+              "discover()\n"
+              "@benchmark('zz-raises')\n"
+              "def _raises(quick):\n"
+              "    raise MemoryError('1e6 particles [quick]')\n"
+              "@benchmark('zz-works')\n"
+              "def _works(quick):\n"
+              "    return {'value': 2.0}\n"
+              f"sys.argv = ['icedrift', 'bench', 'zz-raises', 'zz-works', '--json', {str(tmp_path / 'b.json')!r}]\n"
+              "main()\n")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "Traceback" not in res.stdout + res.stderr
+    assert res.stdout.splitlines()[-1] == "FAIL zz-raises: MemoryError: 1e6 particles [quick]"
+    written = json.loads((tmp_path / "b.json").read_text())
+    assert written["results"]["zz-works"]["value"] == 2.0
+    assert written["failed"] == {"zz-raises": "MemoryError: 1e6 particles [quick]"}
+
+
 def test_unknown_verification_case_is_exit_2_naming_it():
     res = icedrift("verify", "--case", "no-such-case")
     assert res.returncode == 2
