@@ -19,7 +19,7 @@ RUN groupadd --system --gid 10001 icedrift \
  && useradd --system --uid 10001 --gid icedrift --home-dir /state --no-create-home --shell /usr/sbin/nologin icedrift
 
 WORKDIR /opt/icedrift
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY solver ./solver
 COPY forecast ./forecast
 COPY service ./service

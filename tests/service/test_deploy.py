@@ -124,6 +124,21 @@ def _installed_extras(pip_line: str) -> set[str]:
     return {extra.strip() for spec in specs for extra in spec[2:-1].split(",") if spec != "."}
 
 
+def test_image_copies_what_the_package_build_reads():
+    """The Dockerfile copies every file pyproject.toml names (readme, license files) and
+    every package folder: a license file left out builds a wheel without it (setuptools
+    warns "Pattern 'LICENSE' did not match any files"; a later one refuses)."""
+    text = (DEPLOY / "Dockerfile").read_text()
+    copied = set()
+    for sources in re.findall(r"^COPY (.*) \S+$", text, re.M):
+        copied.update(word.rstrip("/") for word in shlex.split(sources) if not word.startswith("--"))
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    project = pyproject["project"]
+    packages = {name.rstrip("*") for name in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]}
+    needed = {"pyproject.toml", project["readme"], *project["license-files"], *packages}
+    assert needed <= copied, f"deploy/Dockerfile does not copy {sorted(needed - copied)}"
+
+
 def test_image_and_unit_install_the_runtime_extras():
     """The Dockerfile and the systemd unit's install line install dask with icedrift; without
     it every ensemble the service accepts fails when its cluster starts."""
