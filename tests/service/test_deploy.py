@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
 KNOWN = {f"ICEDRIFT_{name.upper()}" for name in Settings.model_fields}
 VARIABLE = re.compile(r"ICEDRIFT_[A-Z_]+")
+COMPOSE_ONLY = {"ICEDRIFT_INPUTS"}  # docker compose's mount source, not a service setting
 
 
 def _deploy_files():
@@ -28,12 +29,12 @@ def _deploy_files():
 
 def test_every_variable_in_deploy_files_is_a_setting():
     for path in _deploy_files():
-        used = set(VARIABLE.findall(path.read_text())) - {"ICEDRIFT_INPUTS"}  # compose-only mount source
+        used = set(VARIABLE.findall(path.read_text())) - COMPOSE_ONLY
         assert used <= KNOWN, f"{path.relative_to(ROOT)} uses unknown {sorted(used - KNOWN)}"
 
 
 def test_every_setting_documented():
-    documented = set(VARIABLE.findall((ROOT / "docs" / "service.md").read_text()))
+    documented = set(VARIABLE.findall((ROOT / "docs" / "service.md").read_text())) - COMPOSE_ONLY
     assert KNOWN <= documented, f"not in docs/service.md: {sorted(KNOWN - documented)}"
     assert documented <= KNOWN, f"docs/service.md names unknown {sorted(documented - KNOWN)}"
 
@@ -122,6 +123,25 @@ def _installed_extras(pip_line: str) -> set[str]:
     specs = [word for word in shlex.split(pip_line) if word == "." or word.startswith(".[")]
     assert specs, f"no install of the package itself in {pip_line!r}"
     return {extra.strip() for spec in specs for extra in spec[2:-1].split(",") if spec != "."}
+
+
+def test_compose_takes_the_env_example_settings_from_its_env_file():
+    """env.example is to be copied to deploy/.env for docker compose: every ICEDRIFT_*
+    setting it gives that the compose file sets in the container must come from that file
+    (${NAME:-default}), not a fixed value that ignores it; the container's paths are the
+    image's (/data, /state), so the inputs' host folder is the mount's variable, named in
+    env.example too."""
+    yaml = pytest.importorskip("yaml")  # PyYAML comes with the "distributed" extra
+    example = dict(line.split("=", 1) for line in (DEPLOY / "env.example").read_text().splitlines()
+                   if line and not line.startswith("#"))
+    service = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())["services"]["icedrift"]
+    for name, value in service["environment"].items():
+        if name in example:
+            assert re.fullmatch(rf"\$\{{{name}(:?[-?].*)?\}}", str(value)), \
+                f"docker-compose.yml sets {name} to {value!r}, ignoring deploy/.env"
+    assert not {"ICEDRIFT_DATA_DIR", "ICEDRIFT_STATE_DIR"} & set(service["environment"])
+    mount = re.fullmatch(r"\$\{(\w+):-[^}]*\}:/data:ro", service["volumes"][0])
+    assert mount and mount.group(1) in example, service["volumes"][0]
 
 
 def test_image_copies_what_the_package_build_reads():
