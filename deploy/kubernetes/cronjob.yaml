@@ -1,5 +1,8 @@
 # The daily forecast as a Kubernetes CronJob (example): `icedrift run` at 00:30 UTC
 # on the scene in the "icedrift-daily" ConfigMap, writing into the state volume.
+# The scene names its inputs by absolute path under /data (file = "/data/ice.nc"):
+# relative paths resolve against the scene file's folder, /config, and `icedrift run`
+# reads no ICEDRIFT_* setting (those are the service's).
 # ("$$" is a literal "$" for Kubernetes, so the shell sees $(date ...)).
 # The alternative is a schedule inside the service: POST /v1/schedules with
 # {"name": "daily", "cron": "30 0 * * *", "scene": {...}}.
@@ -36,9 +39,6 @@ spec:
                 - exec icedrift run /config/daily.toml --quiet
                   --out /state/daily/$$(date -u +%Y%m%d)
                   --set start=$$(date -u +%Y-%m-%dT00:00:00Z)
-              env:
-                - {name: ICEDRIFT_DATA_DIR, value: /data}
-                - {name: ICEDRIFT_STATE_DIR, value: /state}
               resources:
                 requests: {cpu: "2", memory: 4Gi}
                 limits: {memory: 8Gi}

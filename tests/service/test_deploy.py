@@ -197,7 +197,11 @@ def test_kubernetes_and_compose_files():
     assert deployment["spec"]["template"]["spec"]["securityContext"]["runAsNonRoot"] is True
     cron = yaml.safe_load((DEPLOY / "kubernetes" / "cronjob.yaml").read_text())
     assert cron["spec"]["timeZone"] == "Etc/UTC"
-    script = cron["spec"]["jobTemplate"]["spec"]["template"]["spec"]["containers"][0]["args"][0]
+    daily = cron["spec"]["jobTemplate"]["spec"]["template"]["spec"]["containers"][0]
+    # `icedrift run` reads no ICEDRIFT_* setting: one set here would suggest, wrongly, that
+    # the scene's relative paths resolve under ICEDRIFT_DATA_DIR (they resolve against /config)
+    assert not [e["name"] for e in daily.get("env", []) if e["name"].startswith("ICEDRIFT_")]
+    script = daily["args"][0]
     words = shlex.split(script.replace("$$", "$"))
     _icedrift_help(words[words.index("icedrift") + 1:])
     compose = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
