@@ -13,6 +13,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     ICEDRIFT_DATA_DIR=/data \
     ICEDRIFT_STATE_DIR=/state \
     NUMBA_CACHE_DIR=/state/numba-cache \
+    ICEDRIFT_CACHE_DIR=/state/cache \
+    XDG_CACHE_HOME=/state/.cache \
     MPLCONFIGDIR=/tmp/matplotlib
 
 RUN groupadd --system --gid 10001 icedrift \

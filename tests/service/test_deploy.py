@@ -4,6 +4,7 @@ the service refuses bad settings with a message naming the variable."""
 from __future__ import annotations
 
 import configparser
+import os
 import re
 import shlex
 import subprocess
@@ -21,6 +22,12 @@ DEPLOY = ROOT / "deploy"
 KNOWN = {f"ICEDRIFT_{name.upper()}" for name in Settings.model_fields}
 VARIABLE = re.compile(r"ICEDRIFT_[A-Z_]+")
 COMPOSE_ONLY = {"ICEDRIFT_INPUTS"}  # docker compose's mount source, not a service setting
+#: read by the forecast code itself, in the service's workers and in `icedrift run` alike
+#: (forecast.coast.cache: land rasters, coastline geometry, tide tables)
+FORECAST_ONLY = {"ICEDRIFT_CACHE_DIR"}
+#: the folders icedrift and its libraries write caches to, default under HOME (XDG_CACHE_HOME:
+#: pyTMD, imported while the tide tables are not cached, makes its cache folder on import)
+CACHE_VARIABLES = ("ICEDRIFT_CACHE_DIR", "XDG_CACHE_HOME", "NUMBA_CACHE_DIR", "MPLCONFIGDIR")
 
 
 def _deploy_files():
@@ -29,12 +36,12 @@ def _deploy_files():
 
 def test_every_variable_in_deploy_files_is_a_setting():
     for path in _deploy_files():
-        used = set(VARIABLE.findall(path.read_text())) - COMPOSE_ONLY
+        used = set(VARIABLE.findall(path.read_text())) - COMPOSE_ONLY - FORECAST_ONLY
         assert used <= KNOWN, f"{path.relative_to(ROOT)} uses unknown {sorted(used - KNOWN)}"
 
 
 def test_every_setting_documented():
-    documented = set(VARIABLE.findall((ROOT / "docs" / "service.md").read_text())) - COMPOSE_ONLY
+    documented = set(VARIABLE.findall((ROOT / "docs" / "service.md").read_text())) - COMPOSE_ONLY - FORECAST_ONLY
     assert KNOWN <= documented, f"not in docs/service.md: {sorted(KNOWN - documented)}"
     assert documented <= KNOWN, f"docs/service.md names unknown {sorted(documented - KNOWN)}"
 
@@ -168,6 +175,52 @@ def test_image_and_unit_install_the_runtime_extras():
     unit = (DEPLOY / "systemd" / "icedrift.service").read_text()
     line = re.search(r"/opt/icedrift/bin/pip install ([^);\n]*)", unit).group(1)
     assert _runtime_extras() <= _installed_extras(line), line
+
+
+def test_caches_are_written_where_the_units_and_image_may_write():
+    """Each cache folder is set to a writable place: under ReadWritePaths in the systemd
+    units (ProtectSystem=strict, ProtectHome=yes leave HOME's ~/.cache read-only) and
+    under the /state volume or /tmp in the image (the Kubernetes root file system is
+    read-only). ICEDRIFT_CACHE_DIR was not set, so every run rebuilt its land raster and
+    tide tables and logged that the cache could not be written."""
+    for name in ("icedrift.service", "icedrift-daily.service"):
+        unit = configparser.ConfigParser(strict=False, interpolation=None)
+        unit.optionxform = str
+        unit.read(DEPLOY / "systemd" / name)
+        service = unit["Service"]
+        writable = service["ReadWritePaths"].split()
+        text = (DEPLOY / "systemd" / name).read_text()   # Environment= appears once per variable
+        environment = dict(re.findall(r"^Environment=(\w+)=(\S+)$", text, re.M))
+        for variable in CACHE_VARIABLES:
+            assert variable in environment, f"{name} does not set {variable}"
+            assert any(environment[variable].startswith(folder + "/") for folder in writable), \
+                f"{name}: {variable}={environment[variable]} is not under ReadWritePaths {writable}"
+    text = (DEPLOY / "Dockerfile").read_text()
+    environment = dict(re.findall(r"^\s*(?:ENV\s+)?(\w+)=(\S+?)\s*\\?$", text, re.M))
+    for variable in CACHE_VARIABLES:
+        assert variable in environment, f"deploy/Dockerfile does not set {variable}"
+        assert environment[variable].startswith(("/state/", "/tmp/")), f"{variable}={environment[variable]}"
+
+
+def test_daily_unit_runs_a_forecast_with_an_unreachable_home(tmp_path):
+    """The daily unit's environment (its /var/lib/icedrift paths moved under tmp_path) runs
+    a one-hour seed forecast with a cold cache and a HOME that cannot be made, as under
+    ProtectHome=yes for a system user: without ICEDRIFT_CACHE_DIR and XDG_CACHE_HOME the
+    run failed (exit 1, FileNotFoundError from pyTMD making ~/.cache on import)."""
+    text = (DEPLOY / "systemd" / "icedrift-daily.service").read_text()
+    unit_env = {name: value.replace("/var/lib/icedrift", str(tmp_path / "state"))
+                for name, value in re.findall(r"^Environment=(\w+)=(\S+)$", text, re.M)}
+    unit_env.pop("NUMBA_CACHE_DIR")   # the kernels' cache stays this machine's (a cold one compiles for minutes)
+    env = {k: v for k, v in os.environ.items() if k not in CACHE_VARIABLES}
+    env.update(unit_env, HOME="/proc/no-home")   # nothing can be made under /proc, not even by root
+    scene = ROOT / "samples" / "liaodong_1999" / "scene.toml"
+    done = subprocess.run([sys.executable, "-m", "service.cli", "run", str(scene), "--quiet",
+                           "--out", str(tmp_path / "run"), "--set", "duration_hours=1",
+                           "--set", "physics.rheology=free-drift", "--set", 'output.products=["report.json"]'],
+                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "run" / "report.json").is_file()
+    assert (tmp_path / "state" / "cache" / "tides").is_dir()
 
 
 def test_systemd_units_run_icedrift():
