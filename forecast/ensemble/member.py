@@ -101,7 +101,9 @@ def run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) -> 
     try:
         return _run_member(inputs, scene, digest, perturbation)
     except UserError as exc:
-        return MemberFailure(perturbation.member, type(exc).__name__, str(exc))
+        # the message speaks of the scene's inputs; the member saw them perturbed
+        return MemberFailure(perturbation.member, type(exc).__name__,
+                             f"{exc}; this member's perturbation: {perturbation.summary()}")
 
 
 def _run_member(inputs, scene, digest: str, perturbation: MemberPerturbation) -> MemberResult:

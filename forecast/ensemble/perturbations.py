@@ -73,6 +73,27 @@ class MemberPerturbation:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def summary(self) -> str:
+        """What this member changes, in words, for messages (a refused member's draws are
+        in no product: the run writes none)."""
+        parts = []
+        if self.wind_speed_factor != 1.0 or self.wind_rotation_deg != 0.0:
+            parts.append(f"wind x {self.wind_speed_factor:.3f} rotated {self.wind_rotation_deg:+.1f} deg")
+        if self.current_amplitude_factor != 1.0 or self.current_phase_deg != 0.0:
+            parts.append(f"currents x {self.current_amplitude_factor:.3f}, tidal phase lag "
+                         f"{self.current_phase_deg:+.1f} deg")
+        if self.thickness_factor != 1.0:
+            parts.append(f"initial thickness x {self.thickness_factor:.3f}")
+        if self.concentration_offset != 0.0:
+            parts.append(f"initial concentration {self.concentration_offset:+.3f}")
+        if self.edge_shift_x_m != 0.0 or self.edge_shift_y_m != 0.0:
+            parts.append(f"initial ice moved by ({self.edge_shift_x_m:+.0f}, {self.edge_shift_y_m:+.0f}) m")
+        if self.air_drag_factor != 1.0:
+            parts.append(f"air drag x {self.air_drag_factor:.3f}")
+        if self.water_drag_factor != 1.0:
+            parts.append(f"water drag x {self.water_drag_factor:.3f}")
+        return ", ".join(parts) or "none (the control)"
+
     @property
     def is_control(self) -> bool:
         return self == MemberPerturbation(self.member,

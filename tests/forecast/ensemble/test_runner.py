@@ -289,6 +289,22 @@ def test_member_refusal_is_returned_not_raised(preloaded):
     assert "concentration" in failure.message
 
 
+def test_member_refusal_names_the_members_perturbation(preloaded):
+    """A member refused for its perturbed inputs says what its perturbation was: the message
+    names the scene's ice file, which holds ice, and a failed run writes no ensemble.json
+    with the draws. The initial ice moved 60 km east leaves the box without ice."""
+    from forecast.ensemble.member import MemberFailure, run_member
+    from forecast.ensemble.perturbations import MemberPerturbation
+
+    scene, inputs = preloaded
+    failure = run_member(inputs, scene, "digest", MemberPerturbation(2, wind_speed_factor=1.1, edge_shift_x_m=6e4))
+    assert isinstance(failure, MemberFailure)
+    assert "no ice with concentration >= 0.15" in failure.message
+    assert failure.message.endswith("; this member's perturbation: wind x 1.100 rotated +0.0 deg, "
+                                    "initial ice moved by (+60000, +0) m")
+    assert MemberPerturbation(0).summary() == "none (the control)"
+
+
 def test_embedded_cluster_runs_single_threaded_process_workers():
     with ensemble_client(None, 1, 5) as client:
         env = client.run(lambda: (os.getpid(), os.environ.get("NUMBA_NUM_THREADS")))
