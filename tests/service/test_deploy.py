@@ -166,6 +166,21 @@ def test_image_copies_what_the_package_build_reads():
     assert needed <= copied, f"deploy/Dockerfile does not copy {sorted(needed - copied)}"
 
 
+def test_the_build_context_keeps_what_the_image_copies():
+    """.dockerignore keeps .venv, run folders and the like out of the build context, and
+    none of what the Dockerfile copies (a pattern matching one would fail the build)."""
+    import fnmatch
+
+    patterns = [line.strip() for line in (ROOT / ".dockerignore").read_text().splitlines()
+                if line.strip() and not line.startswith("#")]
+    text = (DEPLOY / "Dockerfile").read_text()
+    copied = set()
+    for sources in re.findall(r"^COPY (.*) \S+$", text, re.M):
+        copied.update(word.rstrip("/") for word in shlex.split(sources) if not word.startswith("--"))
+    assert copied and not [(c, p) for c in copied for p in patterns if fnmatch.fnmatch(c, p)]
+    assert {".venv", "runs", ".git"} <= set(patterns)
+
+
 def test_image_and_unit_install_the_runtime_extras():
     """The Dockerfile and the systemd unit's install line install dask with icedrift; without
     it every ensemble the service accepts fails when its cluster starts."""
