@@ -62,6 +62,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import zipfile
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -84,9 +85,23 @@ REFERENCE_BLOCK = 128
 
 def _pytmd_constituents():
     """pyTMD.constituents, imported on first use: importing pyTMD takes seconds, and
-    runs without a tides file should not pay for it."""
-    import pyTMD.constituents
+    runs without a tides file should not pay for it.
 
+    pyTMD makes its cache folder when imported (``$PYTMD_CACHE_DIR``, else the user's cache
+    under $HOME). Unless PYTMD_CACHE_DIR is set it is put inside icedrift's own cache folder
+    (``$ICEDRIFT_CACHE_DIR``), so a service account whose home cannot be written runs tides
+    where its other caches go; a folder that still cannot be made is a UserError naming the
+    variables, not a traceback from inside the import."""
+    from forecast.coast.cache import _cache_dir
+    from forecast.errors import UserError
+
+    os.environ.setdefault("PYTMD_CACHE_DIR", str(_cache_dir(None) / "pytmd"))
+    try:
+        import pyTMD.constituents
+    except OSError as exc:
+        raise UserError(f"pyTMD cannot make its cache folder {os.environ['PYTMD_CACHE_DIR']} "
+                        f"({exc.strerror or exc}): set ICEDRIFT_CACHE_DIR (or PYTMD_CACHE_DIR) to a "
+                        "folder this user can write") from None
     return pyTMD.constituents
 
 

@@ -1,6 +1,8 @@
 """Tidal currents from harmonic constants (forecast.tides, forecast.readers.tidal)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pyTMD.predict
 import xarray as xr
@@ -281,3 +283,30 @@ def test_table_of_other_names_or_shapes_is_recomputed(tmp_path, monkeypatch, cap
         assert "recomputing with pyTMD" in caplog.text and rotor_file.name in caplog.text
         with np.load(rotor_file) as npz:
             np.testing.assert_array_equal(npz["rotor"], first)
+
+
+def test_pytmd_caches_inside_icedrifts_cache_when_home_cannot_be_written(tmp_path):
+    """pyTMD makes its cache folder when imported (under $HOME unless PYTMD_CACHE_DIR is set).
+    A service account whose home cannot be written ran tides into a FileNotFoundError from
+    inside that import; the import now caches under ICEDRIFT_CACHE_DIR, and without a
+    writable one the error names the variables. A fresh interpreter: this one has pyTMD."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from forecast.errors import UserError\n"
+            "from forecast.tides import _pytmd_constituents\n"
+            "try:\n    _pytmd_constituents()\nexcept UserError as exc:\n    print('refused:', exc)\n"
+            "else:\n    print('imported')\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTMD_CACHE_DIR", "ICEDRIFT_CACHE_DIR", "XDG_CACHE_HOME")}
+    env["HOME"] = str(tmp_path / "missing" / "home")
+    (tmp_path / "missing").write_text("a file, so no folder can be made under it")
+    root = Path(__file__).resolve().parents[2]
+    without = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True,
+                             timeout=120)
+    assert "refused:" in without.stdout and "ICEDRIFT_CACHE_DIR" in without.stdout, without.stdout + without.stderr
+    env["ICEDRIFT_CACHE_DIR"] = str(tmp_path / "cache")
+    with_cache = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True,
+                                timeout=120)
+    assert with_cache.stdout.strip() == "imported", with_cache.stdout + with_cache.stderr
+    assert (tmp_path / "cache" / "pytmd").is_dir()
