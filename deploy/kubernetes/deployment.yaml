@@ -58,8 +58,11 @@ spec:
           readinessProbe:
             httpGet: {path: /healthz, port: http}
             periodSeconds: 10
+          # liveness asks only that the server answers: /healthz is 503 while the database is
+          # down, and restarting the pod would not bring the database back (readiness takes the
+          # pod out of the service meanwhile)
           livenessProbe:
-            httpGet: {path: /healthz, port: http}
+            tcpSocket: {port: http}
             initialDelaySeconds: 20
             periodSeconds: 30
             failureThreshold: 3

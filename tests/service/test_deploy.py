@@ -262,6 +262,8 @@ def test_kubernetes_and_compose_files():
     container = deployment["spec"]["template"]["spec"]["containers"][0]
     _icedrift_help(container["args"])
     assert container["readinessProbe"]["httpGet"]["path"] == "/healthz"
+    # /healthz is 503 while the database is down: liveness must not restart the pod for that
+    assert "httpGet" not in container["livenessProbe"] and container["livenessProbe"]["tcpSocket"]["port"] == "http"
     assert deployment["spec"]["template"]["spec"]["securityContext"]["runAsNonRoot"] is True
     cron = yaml.safe_load((DEPLOY / "kubernetes" / "cronjob.yaml").read_text())
     assert cron["spec"]["timeZone"] == "Etc/UTC"
