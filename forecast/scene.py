@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from datetime import datetime, timezone
 from pathlib import Path
@@ -21,6 +22,10 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from forecast.errors import SceneError
+
+#: largest free-drift wind factor sqrt(rho_a C_a / (rho_w C_w)) the drag coefficients may give
+#: (observed 1-4 %; at the 40 m/s the stability matrix covers, 5 % is a 2 m/s drift)
+MAX_WIND_FACTOR = 0.05
 
 #: file-name products a scene may ask for in ``output.products`` (see forecast.products)
 PRODUCT_NAMES = (
@@ -160,6 +165,21 @@ class Physics(_Section):
         "cice", description='"cice": P_r = P Delta/max(Delta, Delta_min); "hibler": P_r = P (seed, Hibler 1979).')
     coriolis: bool = Field(True, description="Coriolis term f = 2 Omega sin(lat).")
     ocean_heat_flux: float = Field(5.0, ge=0.0, le=500.0, description="F_w, ocean-to-ice heat flux, W/m2.")
+
+    @model_validator(mode="after")
+    def _drag_balance(self):
+        """Ice in free drift moves at the wind factor sqrt(rho_a C_a / (rho_w C_w)) of the wind
+        (PHYSICS.md section 5 case 1; 1.66 % at the defaults), observed at 1-4 % (Nansen's 2 %
+        rule; Leppaeranta 2011, The Drift of Sea Ice). Each drag coefficient alone may lie within
+        its bounds and still give a factor of several tens of percent: at C_w = 1e-12 the seed
+        case drifted at 2.8 m/s and at 1e-300 at 15 m/s, out of its box, with no error."""
+        factor = math.sqrt(self.air_density * self.air_drag / (self.water_density * self.water_drag))
+        if factor > MAX_WIND_FACTOR:
+            raise ValueError(
+                f"physics.air_drag = {self.air_drag:g} and physics.water_drag = {self.water_drag:g} make ice in "
+                f"free drift move at {100.0 * factor:.3g} % of the wind speed (sqrt(rho_a C_a / (rho_w C_w))), "
+                f"above {100.0 * MAX_WIND_FACTOR:g} % (observed: 1-4 %); raise water_drag or lower air_drag")
+        return self
 
 
 class Numerics(_Section):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -106,6 +107,37 @@ def test_a_bad_bbox_is_named_once_with_its_value(scene_file, bbox, message):
     with pytest.raises(SceneError) as info:
         load_scene(scene_file, [f"domain.bbox={bbox}"])
     assert str(info.value) == f"{scene_file}: {message}"
+
+
+@pytest.mark.parametrize("overrides", [["physics.water_drag=1e-12"], ["physics.water_drag=1e-300"],
+                                       ["physics.air_drag=0.01", "physics.air_density=2.0"]])
+def test_drag_coefficients_that_make_free_drift_too_fast_are_refused(scene_file, overrides):
+    """Each value within its own bounds, but together a free-drift wind factor
+    sqrt(rho_a C_a / (rho_w C_w)) of 5.9 % (C_a = 0.01, rho_a = 2) to 1e+150 %: the seed case
+    drifted at 2.8 m/s (C_w = 1e-12) and 15 m/s (1e-300), with no error."""
+    with pytest.raises(SceneError) as info:
+        load_scene(scene_file, overrides)
+    message = str(info.value)
+    assert "physics.air_drag" in message and "physics.water_drag" in message and "% of the wind speed" in message
+
+
+def test_the_wind_factor_limit_is_the_analytic_free_drift():
+    """At the limit, the analytic steady free drift without Coriolis (PHYSICS.md section 5
+    case 1) is MAX_WIND_FACTOR of the wind; the defaults give 1.66 %, as PHYSICS.md says."""
+    from forecast.scene import MAX_WIND_FACTOR, Physics
+    from forecast.verify.dynamics_common import free_drift_steady
+
+    defaults = Physics()
+    u, v = free_drift_steady(40.0, 0.0, 0.3, 0.0)
+    # 1.66 % is PHYSICS.md's rounding of sqrt(1.3 x 1.2e-3 / (1026 x 5.5e-3)) = 1.6626 %
+    assert math.hypot(u, v) / 40.0 == pytest.approx(0.0166, abs=5e-5)
+    at_limit = defaults.air_density * defaults.air_drag / (defaults.water_density * MAX_WIND_FACTOR ** 2)
+    Physics(water_drag=at_limit * (1.0 + 1e-9))    # just inside: accepted
+    with pytest.raises(ValueError, match="physics.water_drag"):
+        Physics(water_drag=at_limit * (1.0 - 1e-6))
+    u, v = free_drift_steady(40.0, 0.0, 0.3, 0.0, water_drag=at_limit)
+    # the analytic speed at the limit: 5 % of 40 m/s to rounding (the formula is exact)
+    assert math.hypot(u, v) == pytest.approx(MAX_WIND_FACTOR * 40.0, rel=1e-12)
 
 
 def test_missing_required_key_and_bad_toml(scene_file, tmp_path):
