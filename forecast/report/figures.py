@@ -84,7 +84,8 @@ def draw_map(path: Path, fields_nc: Path, particles_nc: Path, ice_edge: dict, la
     ax.set_xlabel("longitude (degrees east)")
     ax.set_ylabel("latitude (degrees north)")
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="lower right", fontsize=7)
+    if ax.get_legend_handles_labels()[0]:   # no ice edge and no ice left: nothing to name
+        ax.legend(loc="lower right", fontsize=7)
     fig.savefig(path, format="png", metadata=PNG_METADATA)
 
 
