@@ -132,6 +132,8 @@ class Bookkeeping:
     free_drift_now: int = -1           # the bound's current verdict (-1: not evaluated yet)
     split_steps: int = 0               # steps redone as substeps after an unconverged mEVP solve
     split_unresolved: int = 0
+    split_hold_left: int = 0           # steps still kept unsplit after an unresolved split (forecast.skips)
+    split_skipped: int = 0             # steps above the limit kept unsplit in such a hold
     largest_split: int = 1
     substeps_run: int = 0
     discarded_iterations: int = 0      # mEVP iterations of the undone attempts
@@ -361,8 +363,16 @@ class ForecastModel:
             dynamics.rheology = hold.held
         try:
             diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
+            split_held = splitter is not None and splitter.holding(self.book)
             if saved is not None and splitter.needs_split(diag):
-                diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
+                if split_held:
+                    self.book.split_skipped += 1
+                    self.book.warn(f"mEVP ended above {splitter.residual_limit:g} m/s; the step was kept unsplit, "
+                                   f"as the last split could not meet the limit (tried again after "
+                                   f"{splitter.hold_steps} steps)")
+                    diags = [diag]
+                else:
+                    diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
             else:
                 diags = [diag]
         finally:
@@ -496,6 +506,7 @@ class ForecastModel:
         finally:
             dynamics.rheology = rheology
         book.split_unresolved += 1
+        book.split_hold_left = splitter.hold_steps
         book.warn(f"mEVP still ended above {splitter.residual_limit:g} m/s with {splitter.iteration_factor:g} times "
                   f"the iteration cap and {2 ** splitter.max_splits} substeps; the finest split was kept")
         return diags

@@ -33,7 +33,12 @@ seed case within 0.7 % of its reference at a tolerance of 5e-5 m/s and 7.4 % off
 times the cap, then as 2, 4, ... up to 2**``numerics.max_step_splits`` equal substeps
 with that cap, each with its forcing at its own middle (mEVP converges in fewer
 iterations at a smaller dt: its relaxation alpha grows as sqrt(dt)). If the finest
-split still ends above the limit, that result is kept with a warning.
+split still ends above the limit, that result is kept with a warning, and the next
+``SPLIT_HOLD_STEPS`` viscous-plastic steps that end above the limit are kept as they are,
+without the redo: ice jammed so that no split meets the limit (a closed basin packed by
+the wind) would otherwise pay the cap 15 times over at every step, 1 + 4 x (1 + 2 + 4 + 8)
+solves, for a result kept above the limit all the same. Then one step tries the split
+again. A run whose splits all meet the limit is unchanged to the bit.
 
 **mEVP fallback relaxation held** (:class:`RelaxationHold`). With the error rule the
 solver iterates at the small c~ of ``numerics.mevp_alpha_scale`` (0.2) and redoes, from
@@ -60,6 +65,9 @@ from forecast.timestep import records as timestep_records, starts_at_multiple
 #: in proportion to its relaxation alpha, so a capped solve short by a few times is
 #: finished at the same dt; beyond that the step is split)
 ITERATION_FACTOR = 4.0
+#: viscous-plastic steps kept unsplit after a split that could not meet the limit
+#: (module docstring); 20 steps are an hour at the Bohai storm's 180 s
+SPLIT_HOLD_STEPS = 20
 #: model seconds between evaluations of the stress bound (cheap: one pass over the particles)
 CHECK_EVERY_S = 600.0
 
@@ -121,15 +129,23 @@ class StepSplitter:
     residual_limit: float
     max_splits: int
     iteration_factor: float = ITERATION_FACTOR
+    hold_steps: int = SPLIT_HOLD_STEPS
 
     def needs_split(self, diag) -> bool:
         residual = getattr(diag, "residual", None)
         return bool(self.residual_limit > 0 and residual is not None and np.isfinite(residual)
                     and residual > self.residual_limit)
 
+    def holding(self, book) -> bool:
+        """True while the steps after an unresolved split are kept unsplit; counts the step."""
+        if book.split_hold_left <= 0:
+            return False
+        book.split_hold_left -= 1
+        return True
+
     def describe(self) -> dict:
         return {"residual_limit_m_s": self.residual_limit, "max_splits": self.max_splits,
-                "iteration_factor": self.iteration_factor}
+                "iteration_factor": self.iteration_factor, "hold_steps_after_unresolved": self.hold_steps}
 
 
 @dataclass
@@ -211,7 +227,8 @@ def dynamic_records(book) -> dict:
                        f"the iteration cap, then as up to 2^{split['max_splits']} equal substeps"),
             "adapted_steps": book.split_steps, "largest_split": book.largest_split,
             "substeps_run": book.substeps_run, "discarded_iterations": book.discarded_iterations,
-            "still_above_after_finest_split": book.split_unresolved}
+            "still_above_after_finest_split": book.split_unresolved,
+            "kept_unsplit_after_unresolved": book.split_skipped}
     hold = book.skips.get("mevp_fallback_hold")
     if hold is not None and "hold_steps" in hold:
         out["mevp_fallback_hold"] = {

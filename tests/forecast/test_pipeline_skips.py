@@ -104,6 +104,29 @@ def test_unconverged_mevp_steps_are_redone_and_closer_to_converged(inputs_dir):
     assert error["adapted"] < 0.5 * error["capped"]
 
 
+def test_after_an_unresolved_split_the_next_steps_are_kept_unsplit(inputs_dir):
+    """A limit no split can meet (2 iterations, 1e-9 m/s): the first step is tried at every
+    split and kept above the limit; the next SPLIT_HOLD_STEPS steps are kept as solved
+    instead of paying 15 more capped solves each for the same outcome; then a step tries
+    again. Steps where a split meets the limit are unaffected (the Bohai and seed runs have
+    no unresolved split, docs/bench/bohai-96h.md)."""
+    from forecast.skips import SPLIT_HOLD_STEPS
+
+    steps = SPLIT_HOLD_STEPS + 3
+    model, _ = _run(inputs_dir, "numerics.mevp_max_iterations=2", 'numerics.mevp_stopping="increment"',
+                    "numerics.mevp_tolerance=1e-9", "numerics.mevp_adapt_residual=1e-9",
+                    "numerics.free_drift_below_m_s=0", steps=steps)
+    book = model.book
+    # step 1 and step SPLIT_HOLD_STEPS + 2 are split (unresolved, each starting a hold); the
+    # SPLIT_HOLD_STEPS between them and the last one are kept unsplit
+    assert (book.split_steps, book.split_unresolved) == (2, 2)
+    assert book.split_skipped == steps - 2
+    record = book.as_dict()["skips"]["mevp_step_splitting"]
+    assert record["kept_unsplit_after_unresolved"] == steps - 2
+    assert record["hold_steps_after_unresolved"] == SPLIT_HOLD_STEPS
+    assert any("kept unsplit" in message for message in book.warnings)
+
+
 def test_bookkeeping_round_trip_keeps_the_verdict():
     """Checkpoints carry the counts and the current verdict (bit-identical resume)."""
     book = Bookkeeping(free_drift_steps=5, free_drift_now=1, split_steps=2, largest_split=4,
