@@ -42,8 +42,11 @@ def _seeding_dict(seeding) -> dict:
 
 def make_products(scene, inputs, model, simulation, fields_writer, seeding, work: Path, digest: str,
                   timings: dict, started: float, resumed_from) -> tuple[dict, list[str]]:
-    """Write the post-simulation products into ``work``; returns (drift summary, warnings)."""
+    """Write the post-simulation products into ``work``; returns (drift summary, warnings).
+    run.json's ``timings_s`` has every stage, this one (``products_s``, up to run.json) too."""
     from forecast import coast
+
+    products_start = wallclock.perf_counter()
 
     work = Path(work)
     fields_nc, particles_nc = work / "fields.nc", work / "particles.nc"
@@ -73,6 +76,7 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
         draw_timeseries(work / "timeseries.png", series, title)
         (work / "report.html").write_text(render_html(report), encoding="utf-8")
     timings = dict(timings)
+    timings["products_s"] = wallclock.perf_counter() - products_start
     timings["total_s"] = wallclock.perf_counter() - started
     run = {
         "scene": scene_data, "scene_digest": digest, "inputs": input_digests(scene),

@@ -196,6 +196,10 @@ def _run_json_without_timestamps(path: Path) -> dict:
 
 def test_all_products_written_and_progress_reported(fast_run):
     out, result, calls = fast_run
+    timings = json.loads((out / "run.json").read_text())["timings_s"]
+    # every stage's wall time, the products' included (it was missing: written before it was known)
+    assert {"ingest_s", "seed_s", "simulate_s", "products_s", "total_s"} <= set(timings)
+    assert sum(timings[k] for k in ("ingest_s", "seed_s", "simulate_s", "products_s")) <= timings["total_s"]
     expected = set(PRODUCTS)
     assert {p.name for p in out.iterdir()} == expected, "every product and nothing else (no work folder)"
     assert set(result.products) == expected
