@@ -43,12 +43,15 @@ PATHS = [
 ]
 
 
-def _steady_run(rheology, options, model_options, threads, theta_deg, tilt):
+def _run_to_steady(theta_deg, tilt="none", latitudes=LATITUDES, v_sign=1.0, rheology="free-drift", options=None,
+                   model_options=None, threads=1):
+    """The particles at ``latitudes`` after 2 days in the uniform wind and current (their
+    northward components times ``v_sign``); returns (state, params)."""
     params = IceParams(water_turning_angle_deg=theta_deg, tilt=tilt)
-    state = isolated_particles(LATITUDES.size, THICKNESS, 0.8, 2000.0, LATITUDES)
-    model = DynamicsModel(params, make_rheology(rheology, **options), **model_options)
+    state = isolated_particles(latitudes.size, THICKNESS, 0.8, 2000.0, latitudes)
+    model = DynamicsModel(params, make_rheology(rheology, **(options or {})), **(model_options or {}))
     model.initialise(state)
-    forcing = uniform_forcing(state.n, u_air=U_AIR, v_air=V_AIR, u_water=U_WATER, v_water=V_WATER)
+    forcing = uniform_forcing(state.n, u_air=U_AIR, v_air=v_sign * V_AIR, u_water=U_WATER, v_water=v_sign * V_WATER)
     before = numba.get_num_threads()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
@@ -58,6 +61,12 @@ def _steady_run(rheology, options, model_options, threads, theta_deg, tilt):
             model.step(state, forcing, 600.0)
     finally:
         numba.set_num_threads(before)
+    return state, params
+
+
+def _steady_run(rheology, options, model_options, threads, theta_deg, tilt):
+    state, params = _run_to_steady(theta_deg, tilt, rheology=rheology, options=options,
+                                   model_options=model_options, threads=threads)
     f = 2.0 * params.earth_rotation * np.sin(np.radians(LATITUDES))
     expected = free_drift_steady(U_AIR, V_AIR, THICKNESS, f, u_water=U_WATER, v_water=V_WATER,
                                  water_turning_angle_deg=theta_deg, tilt_from_currents=tilt == "from-currents")
@@ -98,7 +107,7 @@ def test_the_analytic_drift_turns_to_the_right_of_the_wind_in_still_water():
     assert math.hypot(ue, ve) == pytest.approx(10.0 * math.sqrt(1.3 * 1.2e-3 / (1026.0 * 5.5e-3)), rel=1e-12)
 
 
-SOUTH_SCENE = {"name": "mirror", "start": "2026-07-01T00:00:00Z", "duration_hours": 6,
+SCENE = {"name": "mirror", "start": "2026-07-01T00:00:00Z", "duration_hours": 6,
                "domain": {"bbox": [160.0, -78.0, 170.0, -70.0]}, "ice": {"file": "ice.nc"},
                "forcing": {"atmosphere": "atmosphere.nc"}}
 
@@ -108,7 +117,7 @@ def _scene(bbox, theta_deg):
 
     from forecast.scene import scene_from_mapping
 
-    data = {**SOUTH_SCENE, "domain": {"bbox": bbox}, "physics": {"water_turning_angle_deg": theta_deg}}
+    data = {**SCENE, "domain": {"bbox": bbox}, "physics": {"water_turning_angle_deg": theta_deg}}
     return scene_from_mapping(data, Path("."))
 
 
@@ -124,19 +133,9 @@ def test_the_southern_hemisphere_drift_is_the_mirror_of_the_northern():
     south = applied_turning_angle(_scene([160.0, -78.0, 170.0, -70.0], theta))
     assert north == theta and south == -theta, (north, south)
 
-    def steady(latitudes, v_sign, theta_deg):
-        params = IceParams(water_turning_angle_deg=theta_deg)
-        state = isolated_particles(latitudes.size, THICKNESS, 0.8, 2000.0, latitudes)
-        model = DynamicsModel(params, make_rheology("free-drift"))
-        model.initialise(state)
-        forcing = uniform_forcing(state.n, u_air=U_AIR, v_air=v_sign * V_AIR, u_water=U_WATER,
-                                  v_water=v_sign * V_WATER)
-        for _ in range(288):      # 2 days at 600 s, as _steady_run (drag time 320-490 s)
-            model.step(state, forcing, 600.0)
-        return state.u.copy(), state.v.copy()
-
-    u_n, v_n = steady(np.array([0.0, 40.0, 60.0, 75.0]), 1.0, north)
-    u_s, v_s = steady(-np.array([0.0, 40.0, 60.0, 75.0]), -1.0, south)
+    north_run, _ = _run_to_steady(north)
+    south_run, _ = _run_to_steady(south, latitudes=-LATITUDES, v_sign=-1.0)
+    u_n, v_n, u_s, v_s = north_run.u, north_run.v, south_run.u, south_run.v
     # the two runs are exact mirrors in exact arithmetic; what is left is the damped
     # transient (hundreds of e-folds) and rounding. The scene's angle applied unchanged in
     # the south turns V - U_w by 2 theta_w = 50 degrees from the mirror (tens of per cent).
