@@ -348,7 +348,9 @@ class ForecastModel:
         if self.stress_bound is not None and self.stress_bound.free_drift(st, iteration, self.book, steps):
             dynamics = self.free_dynamics
         splitter = self.splitter if dynamics is self.dynamics else None
-        saved = self._save_state() if splitter is not None else None
+        # after an unresolved split the step is kept whatever its residual: no state to keep for a redo
+        split_held = splitter is not None and splitter.holding(self.book)
+        saved = self._save_state() if splitter is not None and not split_held else None
         alive_before = st.alive.copy()
         stepper = self.time_stepper
         before = self._before_step(st) if stepper is not None else None
@@ -363,18 +365,15 @@ class ForecastModel:
             dynamics.rheology = hold.held
         try:
             diag = self._advance(dynamics, iteration, start, span, refresh_angle=refresh)
-            split_held = splitter is not None and splitter.holding(self.book)
-            if saved is not None and splitter.needs_split(diag):
+            diags = [diag]
+            if splitter is not None and splitter.needs_split(diag):
                 if split_held:
                     self.book.split_skipped += 1
                     self.book.warn(f"mEVP ended above {splitter.residual_limit:g} m/s; the step was kept unsplit, "
                                    f"as the last split could not meet the limit (tried again after "
                                    f"{splitter.hold_steps} steps)")
-                    diags = [diag]
                 else:
                     diags = self._split(dynamics, splitter, iteration, start, span, saved, diag)
-            else:
-                diags = [diag]
         finally:
             dynamics.rheology = rheology
         if hold is not None:

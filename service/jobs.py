@@ -47,11 +47,16 @@ class Claim:
     scene: dict
 
 
+def _existing(session, digest: str) -> Job | None:
+    """The forecast on record with this deduplication digest, if any."""
+    return session.scalars(select(Job).where(Job.dedup_key == digest)).first()
+
+
 def known(sf: sessionmaker, digest: str) -> bool:
     """Whether a forecast with this deduplication digest is on record (``submit`` would
     return it rather than queue a new one)."""
     with sf() as s:
-        return s.scalars(select(Job.id).where(Job.dedup_key == digest)).first() is not None
+        return _existing(s, digest) is not None
 
 
 def submit(sf: sessionmaker, scene: dict, digest: str, scene_name: str,
@@ -62,7 +67,7 @@ def submit(sf: sessionmaker, scene: dict, digest: str, scene_name: str,
     (the scheduler records the firing and the job in one commit).
     """
     if session is not None:
-        existing = session.scalars(select(Job).where(Job.dedup_key == digest)).first()
+        existing = _existing(session, digest)
         if existing is not None:
             return existing, False
         job = Job(id=uuid.uuid4().hex, status="queued", scene=scene, digest=digest, dedup_key=digest,
@@ -72,7 +77,7 @@ def submit(sf: sessionmaker, scene: dict, digest: str, scene_name: str,
         return job, True
     for _ in range(3):
         with sf() as s:
-            existing = s.scalars(select(Job).where(Job.dedup_key == digest)).first()
+            existing = _existing(s, digest)
             if existing is not None:
                 return existing, False
             job = Job(id=uuid.uuid4().hex, status="queued", scene=scene, digest=digest, dedup_key=digest,

@@ -43,6 +43,7 @@ def physics_record(scene, inputs, book) -> dict[str, dict]:
     from forecast.scene import applied_turning_angle
 
     phys, num = scene.physics, scene.numerics
+    theta_w = applied_turning_angle(scene)
     has_water = scene.forcing.ocean is not None or scene.forcing.tides is not None
 
     def ran(how):
@@ -54,9 +55,9 @@ def physics_record(scene, inputs, book) -> dict[str, dict]:
     record = {
         "coriolis": ran("f = 2 Omega sin(lat) per particle") if phys.coriolis else skipped("physics.coriolis = false"),
         "air_stress": ran(f"quadratic drag, C_a = {phys.air_drag}, rho_a = {phys.air_density}"),
-        "water_stress": ran(f"quadratic drag, C_w = {phys.water_drag}, theta_w = {applied_turning_angle(scene)} deg"
+        "water_stress": ran(f"quadratic drag, C_w = {phys.water_drag}, theta_w = {theta_w} deg"
                             + (" (the scene's angle mirrored: southern hemisphere)"
-                               if applied_turning_angle(scene) != phys.water_turning_angle_deg else "")
+                               if theta_w != phys.water_turning_angle_deg else "")
                             + ("" if has_water else "; still water (no forcing.ocean or forcing.tides)")),
         "sea_surface_tilt": (skipped("physics.tilt = none") if phys.tilt == "none" else
                              ran("from currents: dU_w/dt + f k x U_w" if phys.tilt == "from-currents"

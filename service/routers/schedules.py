@@ -53,12 +53,11 @@ def create_schedule(body: ScheduleCreate, sf: SessionDep, settings: SettingsDep)
     next_fire = checked_cron(body.cron, now)
     schedule = Schedule(name=body.name, cron=body.cron, scene=body.scene, start_rule=body.start_rule,
                         start_offset_hours=body.start_offset_hours, created=now)
-    rule = start_rule(schedule)
-    given = {key: getattr(body, key) for key in ("start_rule", "start_offset_hours") if key in body.model_fields_set}
-    if "schedule" in body.scene:
-        for key, value in zip(("start_rule", "start_offset_hours"), rule):
-            if key in given and given[key] != value:
-                raise HTTPException(422, detail=f"key '{key}': {given[key]!r} contradicts the scene's "
+    if "schedule" in body.scene:      # the scene's rule is the rule: a body key must not say otherwise
+        for key, value in zip(("start_rule", "start_offset_hours"), start_rule(schedule)):
+            given = getattr(body, key)
+            if key in body.model_fields_set and given != value:
+                raise HTTPException(422, detail=f"key '{key}': {given!r} contradicts the scene's "
                                                 f"schedule.{key} = {value!r}; give the rule in one place")
     scene, ensemble = build_ensemble(scene_for(schedule, next_fire), settings.data_dir)
     check_limits(scene, settings)
