@@ -108,8 +108,8 @@ def test_after_an_unresolved_split_the_next_steps_are_kept_unsplit(inputs_dir):
     """A limit no split can meet (2 iterations, 1e-9 m/s): the first step is tried at every
     split and kept above the limit; the next SPLIT_HOLD_STEPS steps are kept as solved
     instead of paying 15 more capped solves each for the same outcome; then a step tries
-    again. Steps where a split meets the limit are unaffected (the Bohai and seed runs have
-    no unresolved split, docs/bench/bohai-96h.md)."""
+    again. Steps where a split meets the limit are unaffected (the Bohai storm's 96 h have
+    no unresolved split, docs/bench/bohai-96h.md; the seed case splits no step)."""
     from forecast.skips import SPLIT_HOLD_STEPS
 
     steps = SPLIT_HOLD_STEPS + 3
