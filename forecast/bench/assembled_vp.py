@@ -25,7 +25,7 @@ install it in the benchmark environment, ``pip install pyamg==5.3.0``), and exac
 steps by sparse LU (SuperLU through scipy). Every solve here iterates every particle (no
 active set), so that all of them answer the same equations.
 
-``python -m forecast.bench.assembled_vp STATE [--solve N] [--picard K] [--json FILE]``:
+``python -m forecast.bench.assembled_vp STATE [--solve N] [--picard K] [--set KEY=VALUE] [--json FILE]``:
 STATE is a checkpoint folder (``<out>/.work/checkpoint``) or a pickled state of
 ``bohai_peak.capture_state``; the N-th solve of the replay from it is captured.
 ``icedrift bench bohai-assembled``: the +5 h peak state of ``bohai-peak`` (cached as there);
@@ -291,10 +291,10 @@ def rms_speed(du, dv) -> float:
     return float(np.sqrt(np.mean(du * du + dv * dv)))
 
 
-def picard_steps(step: AssembledStep, u, v, count: int, reference=None) -> list[dict]:
+def picard_steps(step: AssembledStep, u, v, count: int, reference=None, solutions: list | None = None) -> list[dict]:
     """``count`` exact Picard steps V <- A(V)^{-1} b(V) from (u, v) by sparse LU: wall s of
-    each factorisation, the factors' nonzeros, the change and (with ``reference``) the
-    distance to it, m/s rms."""
+    each factorisation and solve, the factors' nonzeros, the change and (with ``reference``)
+    the distance to it, m/s rms. ``solutions`` (a list) receives each step's interleaved V."""
     out = []
     for _ in range(count):
         t0 = time.perf_counter()
@@ -307,35 +307,66 @@ def picard_steps(step: AssembledStep, u, v, count: int, reference=None) -> list[
         row["change_m_s"] = rms_speed(un - u, vn - v)
         if reference is not None:
             row["from_reference_m_s"] = rms_speed(un - reference[0], vn - reference[1])
+        if solutions is not None:
+            solutions.append(x)
         out.append(row)
         u, v = un, vn
     return out
 
 
-def multigrid(matrix, rhs, x0, rounds: int = 5) -> dict:
-    """pyamg smoothed aggregation on ``matrix``: setup wall s, levels and operator
-    complexity, one V-cycle's wall s, and GMRES to a preconditioned-residual 1e-8 from
-    ``x0`` with its true relative residual. {"skipped": reason} without pyamg."""
+#: GMRES restart length and restarts of :func:`multigrid`'s trials
+GMRES_RESTART = 30
+GMRES_RESTARTS = 3
+
+
+def _gmres_trial(matrix, rhs, exact, preconditioner) -> dict:
+    """GMRES(GMRES_RESTART) from V = 0 for GMRES_RESTARTS restarts: wall s, and after each
+    restart the true relative residual and the rms distance (m/s) to ``exact``."""
+    norm = np.linalg.norm(rhs)
+    after: list[list[float]] = []
+
+    def restart_done(xk):
+        d = xk - exact
+        after.append([float(np.linalg.norm(matrix @ xk - rhs) / norm), rms_speed(d[0::2], d[1::2])])
+
+    t0 = time.perf_counter()
+    spla.gmres(matrix, rhs, x0=np.zeros_like(rhs), M=preconditioner, rtol=1e-10, restart=GMRES_RESTART,
+               maxiter=GMRES_RESTARTS, callback=restart_done, callback_type="x")
+    return {"wall_s": round(time.perf_counter() - t0, 2), "after_restarts": after}
+
+
+def multigrid(matrix, rhs, exact, x, y) -> dict:
+    """pyamg smoothed aggregation on ``matrix`` (2 x 2 blocks), as pyamg builds it and with
+    the rigid-body modes (two translations, one rotation about the centre of the particles at
+    ``x``, ``y``) as its near-null space: setup wall s, levels, operator complexity, one
+    V-cycle's wall s, and GMRES with it as the preconditioner (:func:`_gmres_trial`);
+    GMRES without one beside them. The trials start from V = 0, so ``exact`` (the LU
+    solution) measures their error. {"skipped": reason} without pyamg."""
+    out: dict = {"gmres, no preconditioner": _gmres_trial(matrix, rhs, exact, None)}
     try:
         import pyamg
     except ImportError:
-        return {"skipped": "pyamg is not installed (benchmark environment: pip install pyamg==5.3.0)"}
-    t0 = time.perf_counter()
-    ml = pyamg.smoothed_aggregation_solver(matrix, max_coarse=500)
-    setup = time.perf_counter() - t0
-    b = np.asarray(rhs)
-    t0 = time.perf_counter()
-    for _ in range(rounds):
-        ml.solve(b, x0=x0, maxiter=1, cycle="V", tol=1e-30)
-    cycle = (time.perf_counter() - t0) / rounds
-    residuals: list[float] = []
-    t0 = time.perf_counter()
-    x = ml.solve(b, x0=x0, tol=1e-8, accel="gmres", maxiter=200, residuals=residuals)
-    wall = time.perf_counter() - t0
-    return {"setup_s": round(setup, 2), "levels": len(ml.levels), "operator_complexity": round(ml.operator_complexity(), 2),
-            "v_cycle_s": round(cycle, 3), "gmres_iterations": len(residuals) - 1, "gmres_s": round(wall, 2),
-            "true_relative_residual": float(np.linalg.norm(matrix @ x - b) / np.linalg.norm(b)),
-            "start_relative_residual": float(np.linalg.norm(matrix @ x0 - b) / np.linalg.norm(b))}
+        out["skipped"] = "pyamg is not installed (benchmark environment: pip install pyamg==5.3.0)"
+        return out
+    n = rhs.size // 2
+    modes = np.zeros((2 * n, 3))
+    modes[0::2, 0] = modes[1::2, 1] = 1.0
+    modes[0::2, 2] = -(y - y.mean()) / 1e4
+    modes[1::2, 2] = (x - x.mean()) / 1e4
+    blocks = matrix.tobsr(blocksize=(2, 2))
+    for name, options in (("smoothed aggregation", {}),
+                          ("smoothed aggregation, rigid-body modes", {"B": modes, "symmetry": "hermitian"})):
+        t0 = time.perf_counter()
+        ml = pyamg.smoothed_aggregation_solver(blocks, max_coarse=1000, **options)
+        setup = time.perf_counter() - t0
+        m = ml.aspreconditioner(cycle="V")
+        t0 = time.perf_counter()
+        m @ rhs
+        cycle = time.perf_counter() - t0
+        out[name] = {"setup_s": round(setup, 2), "levels": len(ml.levels),
+                     "operator_complexity": round(float(ml.operator_complexity()), 3), "v_cycle_s": round(cycle, 3),
+                     **_gmres_trial(matrix, rhs, exact, m)}
+    return out
 
 
 def measure(problem: dict, picard: int = 3, reference_tolerance: float = REFERENCE_TOLERANCE,
@@ -371,8 +402,9 @@ def measure(problem: dict, picard: int = 3, reference_tolerance: float = REFEREN
         matrix @ x
     out["matrix"] = {"unknowns": 2 * n, "nonzeros": int(matrix.nnz), "per_row": round(matrix.nnz / (2 * n), 1),
                      "product_ms": round((time.perf_counter() - t0) / 10 * 1e3, 2)}
-    out["multigrid"] = multigrid(matrix, rhs, x)
-    out["picard"] = picard_steps(step, ur, vr, picard, reference=(ur, vr))
+    solutions: list = []
+    out["picard"] = picard_steps(step, ur, vr, max(picard, 1), reference=(ur, vr), solutions=solutions)[:picard]
+    out["multigrid"] = multigrid(matrix, rhs, solutions[0], problem["x"][:n], problem["y"][:n])
     return out
 
 
@@ -388,7 +420,14 @@ def summary_lines(r: dict) -> list[str]:
     for cap, c in r["caps"].items():
         lines.append(f"mEVP cap {cap}: {c['iterations']} iterations in {c['wall_s']} s, "
                      f"{c['from_reference_m_s']:.2e} m/s from the reference")
-    lines.append(f"multigrid: {r['multigrid']}")
+    for name, trial in r["multigrid"].items():
+        if name == "skipped":
+            lines.append(f"multigrid skipped: {trial}")
+            continue
+        steps = "; ".join(f"residual {a:.1e}, {e:.1e} m/s from the LU solution" for a, e in trial["after_restarts"])
+        setup = (f" (setup {trial['setup_s']} s, {trial['levels']} levels, V-cycle {trial['v_cycle_s']} s)"
+                 if "setup_s" in trial else "")
+        lines.append(f"{name}{setup}: GMRES({GMRES_RESTART}) {trial['wall_s']} s; {steps}")
     for i, row in enumerate(r["picard"], 1):
         lines.append(f"exact Picard {i}: {row['wall_s']} s (LU {row['factor_nnz']} nonzeros), change "
                      f"{row['change_m_s']:.2e} m/s, from the reference {row['from_reference_m_s']:.2e} m/s")
@@ -421,12 +460,16 @@ def main(argv=None) -> int:
     ap.add_argument("--solve", type=int, default=1, help="which solve of the replay to capture (1 = the first)")
     ap.add_argument("--picard", type=int, default=3, help="exact Picard steps to take")
     ap.add_argument("--scene", type=Path, default=None, help="the scene of the state (default: the Bohai storm)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="scene override of the replay, as icedrift run --set (a state past +24 h needs "
+                         "duration_hours=96: the replay reads the forcing of its duration)")
     ap.add_argument("--json", type=Path, default=None, help="write the measurements here")
     a = ap.parse_args(argv)
     from .bohai_cap import state_file
 
     with tempfile.TemporaryDirectory(prefix="icedrift-assembled-work-") as tmp:
-        problem = capture_problem(state_file(a.state, Path(tmp)), a.solve, scene=a.scene)
+        problem = capture_problem(state_file(a.state, Path(tmp)), a.solve, scene=a.scene,
+                                  overrides=tuple(a.overrides))
     r = measure(problem, picard=a.picard)
     for line in summary_lines(r):
         print(line, flush=True)

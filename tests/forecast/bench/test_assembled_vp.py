@@ -116,7 +116,11 @@ def test_measure_on_a_captured_seed_solve(tmp_path):
     assert r["explicit_pass"]["assembled_minus_kernel_m_s"] <= 1e-9 * max(r["explicit_pass"]["kernel_change_m_s"],
                                                                            1e-6)
     assert r["picard"][0]["relative_residual"] < 1e-10
-    assert "300" in r["caps"] and len(av.summary_lines(r)) == 7
+    assert "300" in r["caps"]
+    assert len(av.summary_lines(r)) == 4 + len(r["caps"]) + len(r["multigrid"]) + len(r["picard"])
+    # GMRES from zero on this 98-unknown system: its distance to the LU solution falls restart by restart
+    after = r["multigrid"]["gmres, no preconditioner"]["after_restarts"]
+    assert len(after) >= 1 and after[-1][1] < after[0][1] or after[0][0] < 1e-10
 
 
 def test_capture_past_the_last_solve_says_so(tmp_path):
