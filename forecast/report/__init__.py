@@ -9,6 +9,7 @@ from pathlib import Path
 
 from forecast.report.figures import draw_map, draw_timeseries
 from forecast.report.html import render_html
+from forecast.report.pairing import pairing_record, pairing_warning
 from forecast.report.runinfo import parallel_record, physics_record, software_versions
 from forecast.report.summary import UNITS, drift_statistics, summary_series
 from forecast.risk import assess_platform, site_series
@@ -62,6 +63,9 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
                  for p, s in zip(scene.platforms, sites)]
     book = model.book
     warnings = warning_summary(book) + [str(w) for w in getattr(seeding, "warnings", [])]
+    pairing = pairing_record(particles_nc, inputs.projection)
+    if (pair_warning := pairing_warning(pairing)) is not None:
+        warnings.append(pair_warning)
     worst_volume = max(fields_writer.volume_errors) if fields_writer.volume_errors else 0.0
     if worst_volume > 0.01:
         warnings.append(f"gridded ice volume differs from the particles' by {worst_volume:.2%} (more than 1%)")
@@ -82,7 +86,7 @@ def make_products(scene, inputs, model, simulation, fields_writer, seeding, work
         "scene": scene_data, "scene_digest": digest, "inputs": input_digests(scene),
         "provenance": {**inputs.environment.provenance, **inputs.provenance},
         "physics": physics_record(scene, inputs, book), "seeding": _seeding_dict(seeding),
-        "bookkeeping": book.as_dict(), "grid_volume_error_max": worst_volume,
+        "bookkeeping": book.as_dict(), "grid_volume_error_max": worst_volume, "particle_pairing": pairing,
         "resumed_from_iteration": resumed_from, "warnings": warnings,
         "timings_s": {k: round(v, 4) for k, v in timings.items()}, "versions": software_versions(),
         "parallel": parallel_record(),

@@ -358,6 +358,11 @@ def test_reports(fast_run):
                                   run["scene"]["forcing"]["atmosphere"], run["scene"]["forcing"]["tides"])}
     assert run["scene"]["physics"]["ice_strength"] == 1.0e4, "defaults are filled"
     assert run["versions"]["icedrift"]
+    # 2 h of free drift in a gentle wind: no particle closes up on another
+    pairing = run["particle_pairing"]
+    assert pairing["largest_share"] == 0.0 and pairing["largest_share_time"] is None
+    assert pairing["closest_pair_m"] > 0.5 * run["seeding"]["spacing_x_m"]
+    assert not any("pairing" in w for w in run["warnings"])
     # The layer the kernels ran on: tbb where pyproject pins its wheel (linux x86-64),
     # elsewhere workqueue with the reason recorded.
     if sys.platform == "linux" and platform.machine() == "x86_64":
