@@ -16,7 +16,8 @@ SPACING = 1000.0
 
 def _lattice(n_side=10):
     x, y = np.meshgrid(np.arange(n_side) * SPACING, np.arange(n_side) * SPACING)
-    return x.ravel().astype(float), y.ravel().astype(float), np.full(n_side * n_side, SPACING)
+    # l a little above the spacing, as after seeding (l0 = spacing) and a little divergence
+    return x.ravel().astype(float), y.ravel().astype(float), np.full(n_side * n_side, 1.2 * SPACING)
 
 
 def test_a_lattice_has_no_pairs_and_one_close_pair_counts_twice():
@@ -24,7 +25,8 @@ def test_a_lattice_has_no_pairs_and_one_close_pair_counts_twice():
     share, closest = paired_share(x, y, l)
     assert share == 0.0 and closest == pytest.approx(SPACING)
     # particle 1 moved onto particle 0 to just inside, then just outside, the pair distance
-    for distance, paired in ((0.99 * PAIR_FRACTION * SPACING, True), (1.01 * PAIR_FRACTION * SPACING, False)):
+    pair = PAIR_FRACTION * l[0]
+    for distance, paired in ((0.99 * pair, True), (1.01 * pair, False)):
         xs = x.copy()
         xs[1] = xs[0] + distance
         share, closest = paired_share(xs, y, l)
