@@ -136,11 +136,14 @@ def _kernel(problem: dict, u, v, s11, s22, s12, method: int, alpha_scale: float,
 
 
 def _ghost_velocity(problem: dict, u_real, v_real):
-    """Real velocities with the ghosts' V_g = Q V_p appended."""
-    q = problem["ghost_reflection"]
-    gp = problem["ghost_parent"]
-    return (np.concatenate([u_real, q[:, 0] * u_real[gp] + q[:, 1] * v_real[gp]]),
-            np.concatenate([v_real, q[:, 1] * u_real[gp] + q[:, 2] * v_real[gp]]))
+    """Real velocities with the ghosts' V_g = Q V_p appended (the kernels' own refresh)."""
+    from solver.rheology.viscous_plastic import _refresh_ghost_velocity
+
+    n = u_real.shape[0]
+    uv = np.zeros((n + problem["ghost_parent"].shape[0], 2))
+    uv[:n, 0], uv[:n, 1] = u_real, v_real
+    _refresh_ghost_velocity(n, uv, problem["ghost_parent"], problem["ghost_reflection"])
+    return uv[:, 0].copy(), uv[:, 1].copy()
 
 
 def kernel_explicit_step(problem: dict, u_real, v_real):
@@ -216,18 +219,26 @@ class AssembledStep:
         # D: (2n x 3n), seed eq. 13 on the real particles' (s11, s22, s12)
         self.divergence = sp.csr_matrix((np.concatenate(v_), (np.concatenate(r_), np.concatenate(c_))),
                                         shape=(2 * n, 3 * n))
-        # the wall reaction of the ghosts (mirror_ghost_stress), a constant acceleration
+        # the wall reaction of the ghosts, a constant acceleration: the kernels' ghost stress
+        # (mirror_ghost_stress) of parents at zero stress is that reaction alone
         react_x = np.zeros(n)
         react_y = np.zeros(n)
         if ng:
-            push = p["bx"][gp] * go[:, 0] + p["by"][gp] * go[:, 1]
-            d2 = (go ** 2).sum(1)
-            react = np.where((push > 0) & (d2 > 0), m[gp] * push / np.where(d2 > 0, d2, 1.0), 0.0)
-            wall = -np.stack([react * go[:, 0] ** 2, react * go[:, 1] ** 2, react * go[:, 0] * go[:, 1]], 1)
-            s = np.where(ghost[:, None], wall[gi], 0.0) * inv_sq[nb][:, None]
+            from solver.rheology.viscous_plastic import mirror_ghost_stress
+
+            wall = np.zeros((3, n + ng))
+            mirror_ghost_stress(n, wall[0], wall[1], wall[2], gp, q, go, p["bx"], p["by"], m)
+            s = np.where(ghost[:, None], wall[:, n:].T[gi], 0.0) * inv_sq[nb][:, None]
             react_x = np.bincount(rows, s[:, 0] * wx + s[:, 2] * wy, n)
             react_y = np.bincount(rows, s[:, 2] * wx + s[:, 1] * wy, n)
         self.wall = react_x, react_y
+
+    def _local(self, u, v):
+        """(drag D, diagonal 1 + D cos theta_w, off-diagonal D sin theta_w + dt f / 2) of the
+        local 2 x 2 update at V = (u, v), as ``solver.momentum.semi_implicit_velocity``."""
+        p = self.p
+        drag = p["dt"] * p["water_coefficient"] * np.hypot(p["u_water"] - u, p["v_water"] - v) / p["floe_thickness"]
+        return drag, 1.0 + drag * p["cos_turn"], drag * p["sin_turn"] + 0.5 * p["dt"] * p["coriolis"]
 
     def system(self, u, v):
         """(matrix (2n x 2n, CSR), right-hand side) of the step linearised at V = (u, v);
@@ -252,12 +263,10 @@ class AssembledStep:
         stress = self.divergence @ (law @ self.gradient)
         a0 = self.divergence @ s0
         dt, uw, vw = p["dt"], p["u_water"], p["v_water"]
-        drag = dt * p["water_coefficient"] * np.hypot(uw - u, vw - v) / p["floe_thickness"]
+        drag, diag, off = self._local(u, v)
         half_f = 0.5 * dt * p["coriolis"]
         ct, st = p["cos_turn"], p["sin_turn"]
-        diag = np.repeat(1.0 + drag * ct, 2)
-        off = drag * st + half_f
-        local = sp.diags(diag) + sp.csr_matrix(
+        local = sp.diags(np.repeat(diag, 2)) + sp.csr_matrix(
             (np.concatenate([-off, off]), (np.concatenate([2 * k, 2 * k + 1]), np.concatenate([2 * k + 1, 2 * k]))),
             shape=(2 * n, 2 * n))
         rhs = np.empty(2 * n)
@@ -273,10 +282,8 @@ class AssembledStep:
         local 2 x 2 update with the stress divergence of V on the right."""
         matrix, rhs = self.system(u, v)
         x = np.ravel(np.column_stack([u, v]))
-        n, p = self.n, self.p
-        drag = p["dt"] * p["water_coefficient"] * np.hypot(p["u_water"] - u, p["v_water"] - v) / p["floe_thickness"]
-        diag = 1.0 + drag * p["cos_turn"]
-        off = drag * p["sin_turn"] + 0.5 * p["dt"] * p["coriolis"]
+        n = self.n
+        _, diag, off = self._local(u, v)
         local_x = np.empty(2 * n)
         local_x[0::2] = diag * u - off * v
         local_x[1::2] = off * u + diag * v
