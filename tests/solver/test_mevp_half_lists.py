@@ -69,18 +69,6 @@ def _solve(model, rheology, work, pair_lists, threads=2, stats=None):
     return done, out
 
 
-def _uses_half(monkeypatch):
-    calls = []
-    kernel = vp.pseudo_iterations_half
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return kernel(*args, **kwargs)
-
-    monkeypatch.setattr(vp, "pseudo_iterations_half", counted)
-    return calls
-
-
 @pytest.mark.parametrize("kernel,correction,options", [
     ("gaussian", False, {}),
     ("wendland", False, {}),
@@ -90,11 +78,11 @@ def _uses_half(monkeypatch):
     ("gaussian", False, {"stopping": "error", "alpha_scale": 0.2, "error_tolerance": 1e-12}),
     ("wendland", False, {"method": "evp", "evp_subcycles": 40}),
 ])
-def test_half_lists_match_full_lists_to_rounding(kernel, correction, options, monkeypatch):
+def test_half_lists_match_full_lists_to_rounding(kernel, correction, options, half_kernel_counter):
     model, rheology, work = _workspace(kernel, correction, **options)
     assert work.corrected == correction
     assert work.ghost_parent.size > 0
-    calls = _uses_half(monkeypatch)
+    calls = half_kernel_counter()
     done_half, half = _solve(model, rheology, work, "half")
     assert calls, "the half lists were not used"
     done_full, full = _solve(model, rheology, work, "full")
@@ -122,7 +110,7 @@ def _assert_rounding_apart(half, full, n):
     (False, {"uniform_alpha": True}, False),
     (True, {}, True),
 ])
-def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, frozen, monkeypatch):
+def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, frozen, half_kernel_counter):
     """The kernel writes the ghosts' stress rows in one serial loop between its passes,
     from the parents' stress in its own rows: after the solve a ghost holds the mirror of
     its parent's final velocity and (for an iterated parent) final stress. A frozen
@@ -136,7 +124,7 @@ def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, f
         rheology = dataclasses.replace(rheology, active_set_bound=float(np.quantile(bound, 0.4)))
     _, inactive, _ = rheology.active_set(work, 600.0, model.params)
     assert (inactive.size > 0) == frozen
-    calls = _uses_half(monkeypatch)
+    calls = half_kernel_counter()
     _, half = _solve(model, rheology, work, "half")
     assert calls, "the half lists were not used"
     parent = work.ghost_parent
@@ -160,7 +148,7 @@ def test_ghost_rows_mirror_the_parents_after_a_half_solve(correction, options, f
 
 
 @pytest.mark.parametrize("correction", [False, True])
-def test_half_lists_with_frozen_particles_match_full_lists(correction, monkeypatch):
+def test_half_lists_with_frozen_particles_match_full_lists(correction, half_kernel_counter):
     """The active set's frozen particles: their two-sided entries towards active neighbours
     stay, the rest of their lists goes (solver.half_pairs)."""
     model, rheology, work = _workspace("gaussian", correction)
@@ -168,7 +156,7 @@ def test_half_lists_with_frozen_particles_match_full_lists(correction, monkeypat
     _, _, bound = dataclasses.replace(rheology, active_set_bound=1.0).active_set(work, 600.0, params)
     threshold = float(np.quantile(bound, 0.4))
     rheology = dataclasses.replace(rheology, active_set_bound=threshold)
-    calls = _uses_half(monkeypatch)
+    calls = half_kernel_counter()
     stats_half: dict = {}
     done_half, half = _solve(model, rheology, work, "half", stats=stats_half)
     assert calls
@@ -215,10 +203,10 @@ def test_internal_forces_cancel_pairwise():
             assert abs(force.sum()) <= 1e-15 * n * np.abs(force).max(), (pair_lists, name, force.sum())
 
 
-def test_serial_path_keeps_the_full_lists(monkeypatch):
+def test_serial_path_keeps_the_full_lists(half_kernel_counter):
     """One thread: ``solve_serial`` (the full lists), the same bits as pair_lists = "full"."""
     model, rheology, work = _workspace("wendland", correction=True)
-    calls = _uses_half(monkeypatch)
+    calls = half_kernel_counter()
     done_half, half = _solve(model, rheology, work, "half", threads=1)
     done_full, full = _solve(model, rheology, work, "full", threads=1)
     assert not calls

@@ -21,7 +21,6 @@ from forecast.verify.dynamics_common import free_drift_steady, isolated_particle
 from solver.model import DynamicsModel
 from solver.params import IceParams
 from solver.rheology import make_rheology
-from solver.rheology import viscous_plastic as vp
 
 THICKNESS = 0.5          # m
 LATITUDES = np.array([0.0, 40.0, 60.0, 75.0])
@@ -77,15 +76,8 @@ def _steady_run(rheology, options, model_options, threads, theta_deg, tilt):
 @pytest.mark.parametrize("theta_deg", [25.0, -15.0])
 @pytest.mark.parametrize("tilt", ["none", "from-currents"])
 def test_steady_drift_with_a_turned_water_stress(rheology, options, model_options, threads, theta_deg, tilt,
-                                                 monkeypatch):
-    calls = []
-    half_kernel = vp.pseudo_iterations_half
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return half_kernel(*args, **kwargs)
-
-    monkeypatch.setattr(vp, "pseudo_iterations_half", counted)
+                                                 half_kernel_counter):
+    calls = half_kernel_counter()
     state, (ue, ve) = _steady_run(rheology, options, model_options, threads, theta_deg, tilt)
     parallel = rheology == "viscous-plastic" and threads > 1 and numba.config.NUMBA_NUM_THREADS > 1
     assert bool(calls) == parallel, "the half-list kernel runs exactly where it is meant to"
